@@ -328,3 +328,53 @@ def test_cube_lines_turning_too_little_for_the_noise_is_ill_conditioned():
     assert rec.status == "ill_conditioned" and not rec.usable
     assert "turn too little" in rec.message
     assert not qk.euclidean_upgrade(rec).usable
+
+
+# -- eq. (22): the minimal representation of the lines ---------------------------------------------
+
+@pytest.mark.parametrize("n_views", [3, 6])
+def test_minimal_representation_is_exact_without_noise(n_views):
+    seg, cams, P1, P2 = line_scene(13, n_views=n_views)
+    d_true = P2 - P1
+    # the scene exercises all three of the paper's representations (largest direction component)
+    assert set(np.argmax(np.abs(d_true), axis=1)) == {0, 1, 2}
+    rec = (qk.quan_kanade_three_views(seg, shape="minimal")[0] if n_views == 3
+           else qk.quan_kanade(seg, shape="minimal"))
+    assert rec.usable
+    assert camera_affine_error(rec.cameras, cams) < 1e-9  # round-off, as for eq. (21)
+    # the lines are the true ones up to the affine map: their endpoints reproject onto the image
+    # endpoints in every view (round-off, pixels ~300)
+    X = qk.segment_endpoints_3d(rec, seg, view=1)
+    proj = np.einsum("fij,mej->fmei", rec.cameras[:, :, :3], X) + rec.cameras[:, None, None, :, 3]
+    assert np.abs(proj - seg).max() < 1e-8
+
+
+def test_minimal_representation_has_the_noise_behaviour_of_the_pencil():
+    # both use the same cameras; eq. (21) takes each line's direction from the plane normals, which
+    # carry the same information as the image directions eq. (22) takes it from, so the two differ
+    # by little: measured on the tables' setting (bench/factorization.py --part qk-shape) within
+    # 1 % at 3 views and 2-5 % (eq. 22 better) at 8 views
+    seg, _, _, _ = line_scene(14, n_views=8)
+    mid_true = seg.mean(axis=2)
+    rng = np.random.default_rng(14)
+    acc = {shape: [] for shape in qk.SHAPES}
+    for _ in range(6):
+        noisy = seg + rng.normal(0, 1.0, seg.shape)
+        for shape in qk.SHAPES:
+            rec = qk.quan_kanade(noisy, shape=shape)
+            proj = qk.project_lines(rec.cameras, rec.line_points, rec.line_directions)
+            acc[shape].append(np.mean(np.abs(np.sum(proj[..., :2] * mid_true, -1) + proj[..., 2])))
+    ratio = np.mean(acc["minimal"]) / np.mean(acc["pencil"])
+    # same draws for both: the ratio scatters far less than either error (1.0000 measured here);
+    # 10 % is twice the largest difference measured on the tables' setting
+    assert 0.9 < ratio < 1.1, ratio
+
+
+def test_bad_shape_method_and_directions_raise():
+    seg, cams, _, _ = line_scene(15, n_views=4)
+    with pytest.raises(ValueError, match="shape must be one of"):
+        qk.quan_kanade(seg, shape="plucker")
+    with pytest.raises(ValueError, match="shape must be one of"):
+        qk.quan_kanade_three_views(seg[:3], shape="")
+    with pytest.raises(ValueError, match="directions of shape \\(21, 3\\)"):
+        qk.lines_minimal(cams, qk.image_lines(seg), np.ones((20, 3)))

@@ -12,7 +12,8 @@ Pipeline (section VIII, three views; section X, ``n`` views):
 3. the 1D cameras in normal form from ``T`` -- two solutions (eq. 16--18);
 4. the line directions by 2D projective reconstruction (section IV-C);
 5. the translations of the affine cameras, linearly (eq. 20; section IX-C for ``n`` views);
-6. the 3D lines from the pencil of interpretation planes (eq. 21).
+6. the 3D lines from the pencil of interpretation planes (eq. 21), or with the directions of step 4
+   kept, from two coordinates each by least squares (eq. 22; ``shape="minimal"``).
 
 For ``n > 3`` views, the directions are rescaled (eq. 7/23) from anchor triplets ``(0, f, n-1)``
 or from unit depths, whichever fits better, and the rescaled ``2n x m`` direction matrix is
@@ -47,6 +48,11 @@ from .tomasi_kanade import metric_upgrade
 # (rotations within 4.4 deg) and 0.10 at 1 px (6.6 deg); 1 deg steps 0.17-0.21 at 0.5 px (up to
 # 9.6 deg wrong on a 7 deg turn), 2 deg steps 0.17-0.21 at 1 px (up to 11.6 deg on 14 deg).
 _PARALLAX_LIMIT = 0.15
+
+# How the 3D lines are found once the cameras are known: "pencil", the pencil of interpretation
+# planes (eq. 21, section VI-A: direction and position from one SVD); "minimal", the direction from
+# the direction step and two coordinates by least squares (eq. 22, section VI-B)
+SHAPES = ("pencil", "minimal")
 
 # Statuses whose reconstruction must not be used
 UNUSABLE = ("degenerate", "ill_conditioned")
@@ -375,6 +381,26 @@ def solve_translations(M, lines):
     return cameras, sig
 
 
+def interpretation_planes(cameras, lines):
+    """The pencil ``W_P`` of each line: its interpretation planes ``l^T P`` with unit normals.
+
+    Parameters
+    ----------
+    cameras : (n_views, 2, 4) array
+        Inhomogeneous affine cameras.
+    lines : (n_views, m, 3) array
+        Homogeneous image lines.
+
+    Returns
+    -------
+    W_P : (m, n_views, 4) array
+        Planes ``(n, c)``, ``n . x + c = 0``, ``|n| = 1`` (``c`` a distance).
+    """
+    P = np.concatenate([cameras, np.tile([0.0, 0, 0, 1], (len(cameras), 1, 1))], axis=1)
+    W_P = np.einsum("fmi,fij->mfj", lines, P)
+    return W_P / np.linalg.norm(W_P[..., :3], axis=-1, keepdims=True)
+
+
 def lines_from_planes(cameras, lines):
     """3D lines from the pencils of interpretation planes (eq. 21).
 
@@ -392,9 +418,7 @@ def lines_from_planes(cameras, lines):
     directions : (m, 3) array
         Unit directions.
     """
-    P = np.concatenate([cameras, np.tile([0.0, 0, 0, 1], (len(cameras), 1, 1))], axis=1)
-    W_P = np.einsum("fmi,fij->mfj", lines, P)  # (m, n_views, 4) planes l^T P
-    W_P = W_P / np.linalg.norm(W_P[..., :3], axis=-1, keepdims=True)
+    W_P = interpretation_planes(cameras, lines)
     _, _, Vt = np.linalg.svd(W_P)
     v3, v4 = Vt[:, 2], Vt[:, 3]
     direction = v4[:, 3, None] * v3[:, :3] - v3[:, 3, None] * v4[:, :3]
@@ -405,6 +429,46 @@ def lines_from_planes(cameras, lines):
     X = h[:, :3] / h[:, 3, None]
     X -= np.sum(X * direction, axis=1, keepdims=True) * direction
     return X, direction
+
+
+def lines_minimal(cameras, lines, directions):
+    """3D lines in the minimal representation (section VI-B, eq. 22), directions given.
+
+    Each line keeps its direction from the direction step (the 2D projective reconstruction, or
+    the rank-3 factorisation) and only its crossing with the coordinate plane ``x_k = 0`` is
+    solved, ``k`` the direction's largest component (the paper's choice among its three
+    representations): every interpretation plane ``(n, c)`` of the pencil holds that crossing
+    point ``q``, ``n_i q_i + n_j q_j = -c``, one equation per view, solved by least squares.
+
+    Parameters
+    ----------
+    cameras : (n_views, 2, 4) array
+        Inhomogeneous affine cameras.
+    lines : (n_views, m, 3) array
+        Homogeneous image lines.
+    directions : (m, 3) array
+        Line directions (any scale) in the frame of ``cameras``.
+
+    Returns
+    -------
+    points : (m, 3) array
+        Point of each line closest to the origin.
+    directions : (m, 3) array
+        The given directions, unit length.
+    """
+    d = np.asarray(directions, float)
+    if d.shape != (lines.shape[1], 3):
+        raise ValueError(f"expected directions of shape ({lines.shape[1]}, 3), got {d.shape}")
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    W_P = interpretation_planes(cameras, lines)
+    k = np.argmax(np.abs(d), axis=1)
+    ij = np.array([[1, 2], [0, 2], [0, 1]])[k]  # the two coordinates kept free, (m, 2)
+    A = np.take_along_axis(W_P[..., :3], ij[:, None, :], axis=2)  # (m, n_views, 2)
+    q = np.einsum("mij,mj->mi", np.linalg.pinv(A), -W_P[..., 3])  # least squares, each line
+    X = np.zeros((len(d), 3))
+    np.put_along_axis(X, ij, q, axis=1)
+    X -= np.sum(X * d, axis=1, keepdims=True) * d
+    return X, d
 
 
 def project_lines(cameras, points, directions):
@@ -471,10 +535,19 @@ def _denormalise_cameras(cameras, centre, scale):
     return out
 
 
-def _finish(M, segments_n, segments, centre, scale, status, message, sig):
+def _check_shape(shape):
+    if shape not in SHAPES:
+        raise ValueError(f"shape must be one of {SHAPES}, got {shape!r}")
+
+
+def _finish(M, segments_n, segments, centre, scale, status, message, sig, shape):
     lines_n = image_lines(segments_n)
     cams_n, _ = solve_translations(M, lines_n)
-    X, d = lines_from_planes(cams_n, lines_n)
+    if shape == "pencil":
+        X, d = lines_from_planes(cams_n, lines_n)
+    else:
+        d = reconstruct_directions(cams_n[:, :, :3], image_directions(segments_n))
+        X, d = lines_minimal(cams_n, lines_n, d)
     cameras = _denormalise_cameras(cams_n, centre, scale)
     res = average_residual_px(cameras, X, d, segments)
     return LineReconstruction(status=status, message=message, usable=(status not in UNUSABLE),
@@ -485,13 +558,15 @@ def _finish(M, segments_n, segments, centre, scale, status, message, sig):
 # ------------------------------------------------------------------------------------------------
 # the algorithms
 # ------------------------------------------------------------------------------------------------
-def quan_kanade_three_views(segments):
+def quan_kanade_three_views(segments, shape="pencil"):
     """The linear 7-line x 3-view algorithm (section VIII): both solutions.
 
     Parameters
     ----------
     segments : (3, n_lines, 2, 2) array, n_lines >= 7
         Endpoints of corresponding image segments, pixels.
+    shape : {"pencil", "minimal"}
+        The last step, the 3D lines: eq. (21) or eq. (22), see :data:`SHAPES`.
 
     Returns
     -------
@@ -500,6 +575,7 @@ def quan_kanade_three_views(segments):
         status is ``"ambiguous"`` when both residuals are equal to round-off (with exactly 7
         lines, or noise-free data, the data cannot tell them apart).
     """
+    _check_shape(shape)
     segments = check_segments(segments, min_views=3, min_lines=7)
     if segments.shape[0] != 3:
         raise ValueError(f"expected segments of shape (3, n_lines, 2, 2), got {segments.shape}")
@@ -512,7 +588,7 @@ def quan_kanade_three_views(segments):
     solutions, complex_ = cameras_from_tensor(T)
     if complex_ and status == "ok":
         status, message = "complex_roots", "eq. (17) had no real root; used its double root"
-    results = [_finish(Ms, seg_n, segments, centre, scale, status, message, sig)
+    results = [_finish(Ms, seg_n, segments, centre, scale, status, message, sig, shape)
                for Ms in solutions]
     results.sort(key=lambda r: r.residual_px)
     # residuals this close (relative to the image size) cannot discriminate the two solutions
@@ -670,7 +746,7 @@ def unit_depths(u):
     return np.vstack([np.ones((1, u.shape[1])), np.cumprod(flips, axis=0)])
 
 
-def quan_kanade(segments, refine_iterations=20):
+def quan_kanade(segments, refine_iterations=20, shape="pencil"):
     """Line-based factorisation over ``n >= 4`` views (section X).
 
     The directions are rescaled (eq. 7) from two starts, and the one whose reconstruction fits the
@@ -695,6 +771,8 @@ def quan_kanade(segments, refine_iterations=20):
     refine_iterations : int
         See :func:`factor_directions`; 0 is the paper's one-shot algorithm (then only the
         triplet start is used), the default 20 is beyond the paper (docs/factorization.md).
+    shape : {"pencil", "minimal"}
+        The last step, the 3D lines: eq. (21) or eq. (22), see :data:`SHAPES`.
 
     Returns
     -------
@@ -706,6 +784,7 @@ def quan_kanade(segments, refine_iterations=20):
     if int(refine_iterations) != refine_iterations or refine_iterations < 0:
         raise ValueError("refine_iterations must be a non-negative integer, got "
                          f"{refine_iterations!r}")
+    _check_shape(shape)
     segments = check_segments(segments, min_views=4, min_lines=7)
     n_views = segments.shape[0]
     seg_n, centre, scale = _normalise(segments)
@@ -730,7 +809,7 @@ def quan_kanade(segments, refine_iterations=20):
                 f"the rescaled directions' fourth singular value is {sig_D[3] / sig_D[2]:.2f} of "
                 "the third, no clear rank 3: the views turn too little for the noise (the depth "
                 "axis is not determined), or, without refinement, the triplet depths are wrong")
-        results.append(_finish(M, seg_n, segments, centre, scale, status, message, sig_D))
+        results.append(_finish(M, seg_n, segments, centre, scale, status, message, sig_D, shape))
     return min(results, key=lambda r: r.residual_px)
 
 
