@@ -201,12 +201,13 @@ def plausible(labels: GridLabels, target: DotGrid) -> bool:
 
 
 def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), image_paths=None,
-                   progress=None) -> GridObservations:
+                   progress=None, motion=None) -> GridObservations:
     """Detect, label and track the grid in a sequence of images.
 
     Each image is searched near the dots predicted from the last good frames (the paper's tracking
     neighbourhood, :class:`calib.grid.GridTracker`), and whole when that fails; a labelling that does
-    not fit one homography is refused.
+    not fit one homography is refused. With ``motion="turntable"`` a frame that is no turntable
+    turn of the last good one (a frame of another sequence) is rejected, its status saying why.
 
     Parameters
     ----------
@@ -215,6 +216,8 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
     radius_range_px : (lo, hi) dot radii to look for, pixels.
     image_paths : optional list of str, kept in the result.
     progress : optional wrapper of the image iterator (e.g. tqdm).
+    motion : {None, "turntable", "free"}
+        ``"turntable"`` checks every frame against the last good one; None or ``"free"`` does not.
 
     Returns
     -------
@@ -228,7 +231,9 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
         if im.shape[:2] != size:
             raise ValueError(f"image {j} is {im.shape[1]}x{im.shape[0]} pixels, image 0 is "
                              f"{size[1]}x{size[0]}: all images must have one size")
-    tracker = GridTracker(target)
+    if motion not in (None, *MOTIONS):
+        raise ValueError(f"motion must be None or one of {tuple(MOTIONS)}, got {motion!r}")
+    tracker = GridTracker(target, turntable=motion == "turntable")
     uv = np.full((len(images), target.n_dots, 2), np.nan)
     all_labels, all_dots, status = [], [], []
     iterator = enumerate(images) if progress is None else progress(list(enumerate(images)))
@@ -248,7 +253,7 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
             if labels.found and not plausible(labels, target):
                 labels = GridLabels(np.full((target.n_dots, 2), np.nan), np.full(target.n_dots, -1),
                                     f"not found: labelling fits no homography ({labels.rms_px:.2g} px)")
-        tracker.accept(j, labels)
+        labels = tracker.accept(j, labels)
         if labels.found:
             uv[j] = labels.uv
         all_labels.append(labels)

@@ -148,7 +148,8 @@ def run(args) -> int:
         from tqdm import tqdm
         progress = lambda items: tqdm(items, desc="grid", unit="image", file=sys.stderr)
     obs = observe_images(images, target, radius_range_px=tuple(args.dot_radius_px),
-                         image_paths=[str(p) for p in paths], progress=progress)
+                         image_paths=[str(p) for p in paths], progress=progress,
+                         motion=args.motion)
     if args.verbose:
         for p, s in zip(paths, obs.status):
             print(f"{PROG}: {p.name}: {s}", file=sys.stderr)

@@ -28,6 +28,12 @@ added to each dot's last measured position. When tracking fails (too few dots, i
 homography) the frame is labelled afresh by :func:`label_grid` with the prediction as reference, which
 keeps the labels continuous as long as the grid turned less than 45 degrees since the last good frame.
 A frame where neither works is reported and skipped.
+
+On a turntable (``GridTracker(..., turntable=True)``) a frame is also checked against the last good
+one (:func:`turntable_residual_px`): the grid lies in the table plane, so mapped back through the
+last good frame's homography its dots must be a rigid turn and shift of the grid. A frame that is
+not (a frame of another sequence, another tilt or distance) is reported ``"rejected: ..."`` and
+skipped, and the following frames are tracked from the last good frame, not from it.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ from calib.detect import Dots, apply_homography, detect_dots
 from calib.target import DotGrid
 
 FOUND, TRACKED, RELABELLED = "found", "tracked", "relabelled"
+#: status prefix of a frame whose grid was found but does not belong to the sequence
+REJECTED = "rejected"
 
 # a residual above this fraction of the local dot spacing is not the right dot
 _OUTLIER_FRACTION = 0.25
@@ -50,6 +58,11 @@ _OUTLIER_FRACTION = 0.25
 _ON_LATTICE_PITCH = 0.1
 # lattices big enough but refused (in one search frame) before the next frame is tried
 _MAX_REFUSED = 3
+# a frame whose dots miss the best turntable turn of the last good frame by more than this fraction
+# of the dot spacing (RMS) is not of the sequence: a right one misses by its noise, distortion and
+# eccentricity bias (rendered 0.5-grey-level 320x240 frames: 0.002-0.0025 of the spacing), a frame
+# of the same grid seen 15 degrees steeper (tests/test_reliability.py) by 1.2 spacings
+_TURN_RMS_FRACTION = 0.2
 
 
 @dataclass
@@ -64,8 +77,9 @@ class GridLabels:
         Index into the frame's detections, -1 where missing.
     status : str
         ``"found"`` (labelled from scratch), ``"tracked"`` (from the previous frames),
-        ``"relabelled"`` (tracking failed, labelled afresh against the prediction), or
-        ``"not found: <reason>"``.
+        ``"relabelled"`` (tracking failed, labelled afresh against the prediction),
+        ``"not found: <reason>"``, or ``"rejected: <reason>"`` (labelled, but not a turntable turn
+        of the sequence's last good frame; ``uv`` keeps the labelling).
     H_img_obj : (3, 3) float or None
         Least-squares homography from object-plane millimetres ``(x, y)`` to pixels.
     rms_px : float
@@ -81,7 +95,8 @@ class GridLabels:
 
     @property
     def found(self) -> bool:
-        return not self.status.startswith("not found")
+        """The grid was labelled and the frame belongs to the sequence."""
+        return self.status in (FOUND, TRACKED, RELABELLED)
 
     @property
     def n_labelled(self) -> int:
@@ -399,6 +414,38 @@ def _local_spacing_px(H_img_obj, target: DotGrid) -> np.ndarray:
     return np.minimum(np.linalg.norm(px - p, axis=1), np.linalg.norm(py - p, axis=1))
 
 
+def rigid_2d(src_xy, dst_xy):
+    """Least-squares rotation and shift ``dst ~ src @ R.T + t`` of ``(N, 2)`` points, ``N >= 2``
+    (Kabsch, no reflection, no scale). Returns ``(R (2, 2), t (2,))``."""
+    src, dst = np.asarray(src_xy, float), np.asarray(dst_xy, float)
+    if src.ndim != 2 or src.shape[1] != 2 or dst.shape != src.shape or len(src) < 2:
+        raise ValueError(f"src_xy and dst_xy must both have shape (N >= 2, 2), got {src.shape} "
+                         f"and {dst.shape}")
+    src_mean, dst_mean = src.mean(axis=0), dst.mean(axis=0)
+    U, _, Vt = np.linalg.svd((src - src_mean).T @ (dst - dst_mean))
+    R = (U @ np.diag([1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
+    return R, dst_mean - src_mean @ R.T
+
+
+def turntable_residual_px(reference: GridLabels, labels: GridLabels, target: DotGrid) -> float:
+    """RMS pixel distance of a frame's labelled dots from the best turntable turn of a reference
+    frame's grid.
+
+    The grid lies in the table plane, which every turn maps onto itself: the dots mapped back
+    through the reference homography are a rigid motion (rotation, shift) of the grid's ``(x, y)``.
+    The best one is fitted (:func:`rigid_2d`) and mapped forward again; the RMS over the labelled
+    dots of its distance to them is returned. Both labellings must be found (have a homography).
+    """
+    if reference.H_img_obj is None or labels.H_img_obj is None:
+        raise ValueError("both labellings need a homography (a found grid)")
+    ok = np.isfinite(labels.uv[:, 0])
+    xy = target.points_in_obj()[:, :2][ok]
+    on_table = apply_homography(np.linalg.inv(reference.H_img_obj), labels.uv[ok])
+    R, t = rigid_2d(xy, on_table)
+    turned_uv = apply_homography(reference.H_img_obj, xy @ R.T + t)
+    return float(np.sqrt(np.mean(np.sum((turned_uv - labels.uv[ok]) ** 2, axis=1))))
+
+
 def associate(centres_uv, predicted_uv, gate_px, target: DotGrid, *, min_fraction=0.75):
     """Label detections by the nearest one within ``gate_px`` of each predicted dot.
 
@@ -441,13 +488,17 @@ class GridTracker:
     """Frame-to-frame labelling of one grid (see the module notes).
 
     Use :meth:`predict` for the expected positions of the next frame, :meth:`label` to label a
-    frame's detections, then :meth:`accept` the result; :func:`track_grid` does all three.
+    frame's detections, then :meth:`accept` the result (which, with ``turntable=True``, first
+    rejects a frame that is no turntable turn of the last good one and returns what it recorded);
+    :func:`track_grid` does all three.
     """
 
-    def __init__(self, target: DotGrid, *, gate=0.35, min_fraction=0.75, **label_kwargs):
+    def __init__(self, target: DotGrid, *, gate=0.35, min_fraction=0.75, turntable=False,
+                 **label_kwargs):
         self.target = target
         self.gate = gate
         self.min_fraction = min_fraction
+        self.turntable = turntable
         self.label_kwargs = label_kwargs
         self._good = []  # [(frame_number, GridLabels)] of the last two good frames
 
@@ -479,10 +530,29 @@ class GridTracker:
                           reference_uv=None if prediction is None else prediction[0],
                           min_fraction=self.min_fraction, **self.label_kwargs)
 
-    def accept(self, frame_number: int, labels: GridLabels) -> None:
-        """Record a frame's result; frames not found do not change the prediction."""
+    def accept(self, frame_number: int, labels: GridLabels) -> GridLabels:
+        """Record a frame's result and return it; frames not found (or, on a turntable, rejected
+        by :meth:`vet`) do not change the prediction."""
+        labels = self.vet(labels)
         if labels.found:
             self._good = (self._good + [(frame_number, labels)])[-2:]
+        return labels
+
+    def vet(self, labels: GridLabels) -> GridLabels:
+        """On a turntable, ``labels`` as ``"rejected: ..."`` if they are no turntable turn of the
+        last good frame (:func:`turntable_residual_px` above :data:`_TURN_RMS_FRACTION` of the dot
+        spacing); else ``labels`` unchanged."""
+        if not (self.turntable and labels.found and self._good):
+            return labels
+        j_ref, reference = self._good[-1]
+        residual = turntable_residual_px(reference, labels, self.target)
+        limit = _TURN_RMS_FRACTION * float(np.min(_local_spacing_px(labels.H_img_obj, self.target)))
+        if residual <= limit:
+            return labels
+        return GridLabels(labels.uv, labels.detection_index,
+                          f"{REJECTED}: no turntable turn of frame {j_ref} ({residual:.2g} px RMS from the "
+                          f"best turn, limit {limit:.2g} px): another tilt, distance or sequence",
+                          labels.H_img_obj, labels.rms_px)
 
 
 def track_grid(centres_per_frame, target: DotGrid, *, areas_per_frame=None, **tracker_kwargs):
@@ -501,8 +571,7 @@ def track_grid(centres_per_frame, target: DotGrid, *, areas_per_frame=None, **tr
     out = []
     for j, centres in enumerate(centres_per_frame):
         labels = tracker.label(j, centres, None if areas_per_frame is None else areas_per_frame[j])
-        tracker.accept(j, labels)
-        out.append(labels)
+        out.append(tracker.accept(j, labels))
     return out
 
 
@@ -539,8 +608,7 @@ def track_images(images, target: DotGrid, *, radius_range_px=(3.0, 40.0), detect
         if labels is None or not labels.found:
             dots = detect_dots(image, radius_range_px, **detect_kwargs)
             labels = tracker.label(j, dots.centres_uv, dots.areas_px)
-        tracker.accept(j, labels)
-        labels_out.append(labels)
+        labels_out.append(tracker.accept(j, labels))
         dots_out.append(dots)
     return labels_out, dots_out
 

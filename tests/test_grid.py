@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from calib.detect import apply_homography, detect_dots
-from calib.grid import GridLabels, associate, label_grid, track_grid, track_images
+from calib.grid import GridLabels, associate, label_grid, rigid_2d, track_grid, track_images
 from calib.target import DotGrid
 from test_detect_render import camera_homography, grid_view, render_coverage, rot_x, rot_z, shade
 
@@ -137,7 +137,7 @@ def test_tracking_over_a_full_turn_keeps_labels_continuous(step_deg):
         frames.append(np.r_[truth[keep] + rng.normal(0, 0.2, (keep.sum(), 2)), clutter])
         truths.append(truth)
         kept.append(keep)
-    results = track_grid(frames, target)
+    results = track_grid(frames, target, turntable=True)  # and no frame rejected as foreign
     assert all(r.found for r in results)
     assert results[0].status == "found"
     assert all(r.status == "tracked" for r in results[3:])  # once the motion is known
@@ -161,6 +161,43 @@ def test_tracking_skips_a_lost_frame():
     for j in (5, 6, 9):
         assert results[j].found
         np.testing.assert_array_equal(truth_permutation(results[j], truths[j], 0.01), perm0)
+
+
+@pytest.mark.parametrize("other_tilt_deg, other_dist_mm", [(120.0, 600.0), (150.0, 600.0),
+                                                          (135.0, 700.0)])
+def test_a_frame_of_another_sequence_is_rejected_on_a_turntable(other_tilt_deg, other_dist_mm):
+    """Frame 4 is the grid seen from another tilt or distance: rejected as no turntable turn, and
+    the frames after it keep their labels (tracked from frame 3, not from the foreign frame)."""
+    target = DotGrid(7, 7, 19.0, 9.5)
+    rng = np.random.default_rng(3)
+    xy = target.points_in_obj()[:, :2]
+    truths = [apply_homography(turntable_h(target, th), xy) for th in np.arange(0.0, 80.0, 10.0)]
+    truths[4] = apply_homography(turntable_h(target, 55.0, tilt_deg=other_tilt_deg,
+                                             dist_mm=other_dist_mm), xy)
+    frames = [t + rng.normal(0.0, 0.2, t.shape) for t in truths]
+    results = track_grid(frames, target, turntable=True)
+    assert results[4].status.startswith("rejected: no turntable turn of frame 3"), results[4].status
+    assert not results[4].found
+    perm0 = truth_permutation(results[0], truths[0], tol_px=1.0)  # 0.2 px noise: 5 sigma
+    for j in (1, 2, 3, 5, 6, 7):
+        assert results[j].found, (j, results[j].status)
+        np.testing.assert_array_equal(truth_permutation(results[j], truths[j], 1.0), perm0)
+    # without the turntable check the foreign frame is taken: the check is what rejects it
+    assert track_grid(frames, target)[4].found
+
+
+def test_rigid_2d_recovers_a_turn_and_shift_and_never_a_reflection():
+    rng = np.random.default_rng(0)
+    src = rng.normal(0.0, 10.0, (20, 2))
+    a = np.radians(130.0)
+    R_true = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    R, t = rigid_2d(src, src @ R_true.T + [3.0, -4.0])
+    np.testing.assert_allclose(R, R_true, atol=1e-12)  # exact data: rounding only
+    np.testing.assert_allclose(t, [3.0, -4.0], atol=1e-12)
+    R_mirror, _ = rigid_2d(src, src * [1.0, -1.0])  # a reflection: the best proper rotation
+    assert np.linalg.det(R_mirror) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="shape"):
+        rigid_2d(src, src[:5])
 
 
 def test_associate_refuses_a_dot_claimed_twice():

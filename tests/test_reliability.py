@@ -99,6 +99,14 @@ RIG = dict(f_px=240.0, image_size=(320, 240), distance=300.0, tilt_deg=135.0, st
 def faulty_calibration():
     """Six rendered frames: 1 with half the grid covered, 2 motion-blurred (25 px), 4 replaced by
     a frame of another sequence (tilt 120 deg, 25 deg steps)."""
+    images, truth = faulty_images()
+    obs = observe_images(images, TARGET, motion="turntable")
+    result = calibrate(obs, CalibrationOptions())
+    return obs, result, truth
+
+
+def faulty_images():
+    """The six images of :func:`faulty_calibration` and the truth of the sequence."""
     from turntable_sim.presets import simulate
     sim = simulate("grid", "szeliski93-calib", frames=6, **RIG)
     other = simulate("grid", "szeliski93-calib", frames=6, **dict(RIG, tilt_deg=120.0, step_deg=25.0))
@@ -106,9 +114,7 @@ def faulty_calibration():
     images[1][:, :160] = 255
     images[2] = cv2.blur(images[2], (1, 25))
     images[4] = other.images[4]
-    obs = observe_images(images, TARGET)
-    result = calibrate(obs, CalibrationOptions())
-    return obs, result, sim.truth
+    return images, sim.truth
 
 
 def test_half_occluded_and_blurred_frames_are_skipped_and_say_why(faulty_calibration):
@@ -129,12 +135,14 @@ def test_good_frames_around_the_faults_keep_their_angles(faulty_calibration):
         assert js["angles_deg"][j] == pytest.approx(truth["angles_deg"][j], abs=0.1)
 
 
-@pytest.mark.xfail(strict=True, reason="calib: a frame of another sequence (other tilt) is labelled "
-                   "'relabelled' and used with a wrong angle, and the next frame's labels come out "
-                   "turned by 90 deg (angle -40 for 50); neither is flagged")
 def test_a_frame_of_another_sequence_is_flagged(faulty_calibration):
     obs, result, truth = faulty_calibration
+    assert result.usable
     js = result.to_json()
-    flagged = js["angles_deg"][4] is None or not obs.status[4] in ("found", "tracked", "relabelled")
-    assert flagged, (obs.status[4], js["angles_deg"][4])
+    # rejected with its reason in calib.json, and not used
+    assert js["frame_status"][4].startswith("rejected: no turntable turn of frame 3"), js["frame_status"]
+    assert js["angles_deg"][4] is None
+    # the next frame is tracked from the last good one (3), not from the foreign one: its labels
+    # are not turned by 90 degrees (which gave -40 for 50); 0.1 deg as above
     assert js["angles_deg"][5] == pytest.approx(truth["angles_deg"][5], abs=0.1)
+
