@@ -156,7 +156,8 @@ def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: b
                          reject_sigma=3.0 if reject else None)
     res = reconstruct(tracks, camera, options)
     out = {"status": res.status, "message": res.message[:200], "usable": res.usable,
-           "depth_reversals": int(res.depth_reversals), "observations": len(tracks),
+           "depth_reversals": int(res.depth_reversals), "angle_start": res.angle_start,
+           "observations": len(tracks),
            "outlier_rows": int(sim.outlier.sum())}
     if not res.usable:
         return out

@@ -45,6 +45,7 @@ from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_to_ma
 from reconstruct.tracks import Tracks
 
 MODES = ("turntable", "free")
+ANGLE_STARTS = ("auto", "flat", "pairs")
 OK = "ok"
 NO_PARALLAX = "no_parallax"
 #: a scan whose tracks all move less than this many pixels has no usable parallax: every structure
@@ -182,6 +183,12 @@ class SfmOptions:
     stage_iterations : int, LM iterations per intermediate stage.
     max_iterations : int, LM iterations of the final solve, per robust round.
     reject_sigma : float or None, 3-sigma rejection of the final solve (None: off).
+    angle_start : {"auto", "flat", "pairs"}, default "auto"
+        The start of the motion. ``flat`` is the paper's (every angle 0, free motion identity
+        rotations); ``pairs`` chains the turntable steps estimated from pairs of frames with the
+        camera known (:func:`pair_step_angles`; free motion starts at ``Rz(theta_j)``); ``auto``
+        takes ``pairs`` when the camera is known (no ``refine_camera``) and the median estimated
+        step exceeds ``PAIRS_MIN_STEP_DEG``, else ``flat``.
     depth_check : bool, try the depth-reversed solution (section 10) in the first and last stage.
     depth_probe_iterations : int, iterations before the reflection is tried (see ``_solve_stage``).
     track_rejection_rounds : int, rounds per stage that drop whole tracks (:func:`bad_tracks`;
@@ -203,6 +210,7 @@ class SfmOptions:
     stage_iterations: int = 15
     max_iterations: int = 50
     reject_sigma: float | None = 3.0
+    angle_start: str = "auto"
     depth_check: bool = True
     depth_probe_iterations: int = 8
     track_rejection_rounds: int = 2
@@ -217,6 +225,8 @@ class SfmOptions:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.projection not in ("p1", "p2"):
             raise ValueError(f"projection must be 'p1' or 'p2', got {self.projection!r}")
+        if self.angle_start not in ANGLE_STARTS:
+            raise ValueError(f"angle_start must be one of {ANGLE_STARTS}, got {self.angle_start!r}")
         for name, low in (("batch_max_frames", 3), ("initial_frames", 3), ("stage_iterations", 1),
                           ("max_iterations", 1), ("depth_probe_iterations", 1),
                           ("track_rejection_rounds", 0)):
@@ -252,6 +262,7 @@ class SfmResult:
     stages : list of dict, ``n_frames``, ``n_points``, ``iterations``, ``cost``, ``status`` per stage.
     depth_reversals : int, reflections that lowered the cost and were kept.
     tracks_rejected : int, tracks dropped as a whole (:func:`bad_tracks`).
+    angle_start : {"flat", "pairs"}, the start the motion came from (``SfmOptions.angle_start``).
     tracks, camera, options, truth_points : the inputs.
     """
 
@@ -272,6 +283,7 @@ class SfmResult:
     depth_reversals: int = 0
     truth_points: np.ndarray | None = None
     tracks_rejected: int = 0
+    angle_start: str = "flat"
 
     @property
     def usable(self) -> bool:
@@ -340,7 +352,8 @@ class SfmResult:
                "mode": self.options.mode, "refine_camera": self.options.refine_camera,
                "camera_source": self.camera.source, "iterations": int(self.iterations),
                "history": [{k: _plain(v) for k, v in h.items()} for h in self.history],
-               "stages": self.stages, "depth_reversals": int(self.depth_reversals)}
+               "stages": self.stages, "depth_reversals": int(self.depth_reversals),
+               "angle_start": self.angle_start}
         if self.model is None:
             return out
         m, p = self.model, self.params
@@ -511,6 +524,95 @@ def scale_component(model: TurntableModel, params: Params) -> int:
     return int(np.argmax(np.abs(params.points[0] - centre)))
 
 
+#: the pairs start (:func:`pair_step_angles`) replaces the flat start's zero angles (``angle_start
+#: "auto"``) when the median estimated step exceeds this: well inside the 15 degrees per frame up to
+#: which the flat start was measured to converge (docs/reliability.md), and far above the error of a
+#: step estimated from a short baseline
+PAIRS_MIN_STEP_DEG = 5.0
+#: frame pairs sharing fewer tracks give no step estimate (the epipolar search fits one angle; eight
+#: correspondences keep a few wrong ones from deciding it)
+PAIRS_MIN_COMMON = 8
+#: the epipolar error of one correspondence counts at most this many pixels (a truncated quadratic:
+#: gross track errors do not decide the angle)
+PAIRS_CAP_PX = 3.0
+
+
+def epipolar_cost(x_a: np.ndarray, x_b: np.ndarray, R_cam_table: np.ndarray, t_cam_table: np.ndarray,
+                  steps_rad: np.ndarray, f_px: float) -> np.ndarray:
+    """Truncated Sampson cost of turning the table by each of ``steps_rad`` between two frames.
+
+    With the camera fixed, a point seen in frame ``a`` at ``x_a = R_ct Rz(theta_a) p + t_ct`` is
+    seen in frame ``b`` at ``R_rel (x_a - t_ct) + t_ct``, ``R_rel = R_ct Rz(theta_b - theta_a)
+    R_ct^T``: the essential matrix is ``[t_ct - R_rel t_ct]_x R_rel``.
+
+    Parameters
+    ----------
+    x_a, x_b : (n, 2) normalized image coordinates of the same n points in frames a and b.
+    R_cam_table, t_cam_table : (3, 3), (3,) the rig.
+    steps_rad : (G,) candidate ``theta_b - theta_a``, radians, none exactly 0.
+    f_px : focal length (the Sampson distance is returned in pixels).
+
+    Returns
+    -------
+    (G,) sum over the points of ``min(d^2, PAIRS_CAP_PX^2)``, ``d`` the Sampson distance in pixels.
+    """
+    x_a, x_b = np.asarray(x_a, float), np.asarray(x_b, float)
+    if x_a.ndim != 2 or x_a.shape[1] != 2 or x_b.shape != x_a.shape:
+        raise ValueError(f"x_a and x_b must be two (n, 2) arrays, got {x_a.shape} and {x_b.shape}")
+    R_rel = np.einsum("ab,gbc,dc->gad", R_cam_table, rz(np.asarray(steps_rad, float)), R_cam_table)
+    t_rel = t_cam_table - R_rel @ t_cam_table
+    tx = np.zeros_like(R_rel)
+    tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -t_rel[:, 2], t_rel[:, 1], -t_rel[:, 0]
+    tx -= np.transpose(tx, (0, 2, 1))
+    E = tx @ R_rel
+    ha, hb = np.c_[x_a, np.ones(len(x_a))], np.c_[x_b, np.ones(len(x_b))]
+    Ea = np.einsum("gij,nj->gni", E, ha)
+    Eb = np.einsum("gji,nj->gni", E, hb)
+    num = np.einsum("ni,gni->gn", hb, Ea) ** 2
+    den = Ea[..., 0] ** 2 + Ea[..., 1] ** 2 + Eb[..., 0] ** 2 + Eb[..., 1] ** 2
+    d2 = f_px ** 2 * num / np.maximum(den, 1e-300)
+    return np.minimum(d2, PAIRS_CAP_PX ** 2).sum(axis=1)
+
+
+def pair_step_angles(data: _Data, camera: Camera) -> np.ndarray | None:
+    """``(F,)`` turntable angles (radians, frame 0 at 0) chained from frame-pair steps, or None
+    when fewer than half of the frames have a pair to go by.
+
+    Each frame is paired with the earlier of its two predecessors that shares more tracks (at
+    least ``PAIRS_MIN_COMMON``); the step is the minimum of :func:`epipolar_cost` over a 0.5 degree
+    grid on (-180, 180], refined to 0.01 degree. A frame without a pair repeats the previous step.
+    The camera (intrinsics, distortion, ``R_cam_table``, ``t_cam_table``) is taken as known.
+    """
+    import cv2
+    K = np.array([[camera.f_px, 0, camera.pp[0]], [0, camera.f_px, camera.pp[1]], [0, 0, 1.0]])
+    dist = np.array([camera.k[0], camera.k[1], 0.0, 0.0])
+    x = cv2.undistortPoints(data.uv.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    R_ct, t_ct = quat_to_matrix(np.asarray(camera.q_cam_table)), np.asarray(camera.t_cam_table)
+    F, P = data.frame_ids.size, data.track_ids.size
+    row = np.full((F, P), -1, np.int64)
+    row[data.iframe, data.ipoint] = np.arange(data.iframe.size)
+    grid = np.radians(np.arange(-179.5, 180.01, 0.5))
+    grid[np.abs(grid) < 1e-9] = np.radians(0.05)
+    theta, step, paired = np.zeros(F), 0.0, 0
+    for j in range(1, F):
+        common = [(np.sum((row[i] >= 0) & (row[j] >= 0)), i) for i in range(max(0, j - 2), j)]
+        n, i = max(common)
+        if n >= PAIRS_MIN_COMMON:
+            both = (row[i] >= 0) & (row[j] >= 0)
+            xa, xb = x[row[i, both]], x[row[j, both]]
+            cost = epipolar_cost(xa, xb, R_ct, t_ct, grid, camera.f_px)
+            best = grid[int(np.argmin(cost))]
+            fine = best + np.radians(np.arange(-0.5, 0.5001, 0.01))
+            fine[np.abs(fine) < 1e-9] = np.radians(0.005)
+            delta = fine[int(np.argmin(epipolar_cost(xa, xb, R_ct, t_ct, fine, camera.f_px)))]
+            theta[j] = theta[i] + delta
+            paired += 1
+        else:
+            theta[j] = theta[j - 1] + step
+        step = theta[j] - theta[j - 1]
+    return theta if 2 * paired >= F - 1 else None
+
+
 class _Problem:
     """The whole reconstruction state over compact frames and points, and the stage models."""
 
@@ -569,6 +671,17 @@ class _Problem:
         m.point_active, m.frame_active, m.global_active = pa, fa, ga
         m.check_layout()
         return m, p0
+
+    def start_angles(self, theta: np.ndarray) -> None:
+        """Start every frame at the turntable angle ``theta (F,)`` radians (free motion:
+        ``q_j = Rz(theta_j)``, ``t_j = 0``) and mark the motion known, so that no stage
+        extrapolates it."""
+        if self.motion == "turntable":
+            self.params.frames[:, 0] = theta
+        else:
+            self.params.frames[:, :4] = quat_from_rotvec(np.outer(theta, [0.0, 0.0, 1.0]))
+            self.params.frames[:, 4:] = 0.0
+        self.frame_known[:] = True
 
     def start_frames(self, frames: np.ndarray) -> None:
         """Extrapolate the motion of the frames not yet estimated linearly from the estimated ones."""
@@ -893,6 +1006,14 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     state = _Problem(data, camera, options)
     F = state.n_frames
     sizes = [F]
+    base.angle_start = "flat"
+    if start is None and options.angle_start != "flat" and not (
+            options.angle_start == "auto" and options.refine_camera):
+        theta = pair_step_angles(data, camera)
+        if theta is not None and (options.angle_start == "pairs" or np.degrees(
+                np.median(np.abs(np.diff(theta)))) > PAIRS_MIN_STEP_DEG):
+            state.start_angles(theta)
+            base.angle_start = "pairs"
     if start is not None:
         check_start(start, state)
         state.params = start.copy()
@@ -938,4 +1059,4 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     message = res.message + (f"; {int(behind.sum())} observations behind the camera" if behind.any() else "")
     return SfmResult(OK, message, tracks, camera, options, m_final, params, data.frame_ids,
                      data.track_ids[pts_sorted], data.rows[obs], res.rejected.copy(), history, offset,
-                     stages, reversals, truth_points, int(state.point_bad.sum()))
+                     stages, reversals, truth_points, int(state.point_bad.sum()), base.angle_start)

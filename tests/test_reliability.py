@@ -64,6 +64,25 @@ def test_inside_the_envelope_errors_are_within_three_cramer_rao(workflow, seed, 
     assert out["outcome"] == "ok", out
 
 
+#: two scenes of the seed-9 sweep that failed from the flat start (every angle 0; LM landed ~45
+#: units off on a sphere of diameter 100, status ok): 32.6 and 30.1 degrees per frame
+LARGE_STEPS = {
+    "turntable": dict(workflow="turntable", fov_deg=31.97, f_px=1117.084, fill=0.715, tilt_deg=106.07,
+                      distance=244.07, frames=10, total_deg=325.608, step_deg=32.561, noise_px=0.141,
+                      dropout=0.287),
+    "free": dict(workflow="free", fov_deg=59.662, f_px=558.053, fill=0.347, tilt_deg=109.013,
+                 distance=251.05, frames=5, total_deg=150.535, step_deg=30.107, noise_px=0.256, dropout=0.18),
+}
+
+
+@pytest.mark.parametrize("workflow,seed", [("turntable", 1004), ("free", 2002)])
+def test_large_steps_converge_from_the_pairs_start(workflow, seed):
+    out = robustness.run_scene(LARGE_STEPS[workflow], seed)
+    assert out["angle_start"] == "pairs", out
+    # the same 3x Cramér-Rao criterion as inside the envelope
+    assert out["outcome"] == "ok", out
+
+
 def test_the_scan_prediction_matches_the_scatter():
     """The Cramér-Rao prediction the sweep judges by is itself right: over 6 seeded draws of one
     turntable scene the RMS of the 3D error is close to the predicted one."""

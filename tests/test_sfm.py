@@ -256,3 +256,40 @@ def test_start_with_the_wrong_layout_is_refused():
         reconstruct(tracks, camera, SfmOptions(reject_sigma=None), start=bad)
     with pytest.raises(ValueError, match="start must be"):
         reconstruct(tracks, camera, start="flat")
+
+
+@pytest.mark.parametrize("step", [30.0, -20.0])
+def test_pair_steps_recover_the_true_angles(step):
+    from reconstruct.sfm import compact, pair_step_angles
+    tracks, camera, T, _, _ = sim_case(seed=2, noise=0.0, step_deg=step, frames=8)
+    theta = pair_step_angles(compact(tracks, 1.0), camera)
+    # zero noise: the grid search refines to 0.01 deg, so the chained angles are off by at most
+    # 0.005 deg a step (7 steps), plus rounding of the 6-decimal tracks
+    np.testing.assert_allclose(np.degrees(theta), np.subtract(T["angles_deg"], T["angles_deg"][0]),
+                               atol=0.04)
+
+
+def test_epipolar_cost_is_zero_at_the_true_step_only():
+    from reconstruct.rotations import quat_to_matrix
+    from reconstruct.sfm import compact, epipolar_cost
+    tracks, camera, _, _, _ = sim_case(seed=3, noise=0.0, step_deg=10.0, frames=2)
+    d = compact(tracks, 1.0)
+    both = np.intersect1d(d.ipoint[d.iframe == 0], d.ipoint[d.iframe == 1])
+    K = np.array([[camera.f_px, 0, camera.pp[0]], [0, camera.f_px, camera.pp[1]], [0, 0, 1.0]])
+    x = lambda j: (d.uv[(d.iframe == j) & np.isin(d.ipoint, both)] - K[:2, 2]) / camera.f_px
+    steps = np.radians([-10.0, 5.0, 10.0, 20.0])
+    cost = epipolar_cost(x(0), x(1), quat_to_matrix(np.array(camera.q_cam_table)),
+                         np.array(camera.t_cam_table), steps, camera.f_px)
+    # exact tracks (1e-6 px) give a Sampson cost at rounding level at the true step; 5 degrees off
+    # moves the epipolar lines by pixels, so every other candidate costs far more
+    assert cost[2] < 1e-6 and np.all(np.delete(cost, 2) > 1.0), cost
+    with pytest.raises(ValueError, match="x_a and x_b"):
+        epipolar_cost(x(0), x(0)[:-1], np.eye(3), np.ones(3), steps, 1.0)
+
+
+def test_angle_start_auto_keeps_the_paper_start_at_small_steps():
+    tracks, camera, _, P, _ = sim_case(seed=0, noise=0.5, step_deg=2.0)
+    res = reconstruct(tracks, camera, SfmOptions(reject_sigma=None), truth_points=P)
+    assert res.usable and res.angle_start == "flat"
+    with pytest.raises(ValueError, match="angle_start"):
+        SfmOptions(angle_start="zero").check()
