@@ -19,8 +19,8 @@ Gaussian image noise of 0.5 to 2 px at f = 1000 px. Reported: mean fractional er
 translations and of Z, and the mean rotation error in degrees (global scale fixed on the
 translations), for points only, points + lines and lines only.
 
-Usage: ``python bench/factorization.py [--part qk|ow|all] [--trials N] [--seed S]``; prints
-markdown tables.
+Usage: ``python bench/factorization.py [--part qk|ow|ow-bas-relief|all] [--trials N]
+[--seed S]``; prints markdown tables.
 """
 
 from __future__ import annotations
@@ -147,10 +147,10 @@ def ow_errors(res, truth):
     return out
 
 
-def run_ow(seed, trials):
-    print(f"\nOliensis-Werman, 11 images, {trials} sequences per noise level, every feature set "
-          "taken from the same sequences (median over sequences; fractional errors except "
-          "rotation)\n")
+def run_ow(seed, trials, bas_relief=False):
+    print(f"\nOliensis-Werman{' with the bas-relief recomputation' if bas_relief else ''}, 11 "
+          f"images, {trials} sequences per noise level, every feature set taken from the same "
+          "sequences (median over sequences; fractional errors except rotation)\n")
     print("| noise (px at f=1000) | features | B | T | rotation (deg) | Z | usable |\n"
           "| --- | --- | --- | --- | --- | --- | --- |")
     subsets = (("28 points", 28, 0), ("14 points + 14 lines", 14, 14),
@@ -164,7 +164,7 @@ def run_ow(seed, trials):
             for label, n_p, n_l in subsets:
                 sub = dict(truth, Q=truth["Q"][:n_p], B=truth["B"][:n_l])
                 res = ow.oliensis_werman(q[:, :n_p] if n_p else None,
-                                         seg[:, :n_l] if n_l else None)
+                                         seg[:, :n_l] if n_l else None, bas_relief=bas_relief)
                 usable[label] += res.usable
                 errs[label].append(ow_errors(res, sub))
         for label, _, _ in subsets:
@@ -204,7 +204,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=50, help="random scenes per cell")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--part", choices=("qk", "ow", "all"), default="all")
+    parser.add_argument("--part", choices=("qk", "ow", "ow-bas-relief", "all"), default="all")
     args = parser.parse_args(argv)
     if args.trials < 1:
         print("error: --trials must be >= 1", file=sys.stderr)
@@ -213,6 +213,8 @@ def main(argv=None):
         run_qk(args)
     if args.part in ("ow", "all"):
         run_ow(args.seed, args.trials)
+    if args.part in ("ow-bas-relief", "all"):
+        run_ow(args.seed, args.trials, bas_relief=True)
     return 0
 
 if __name__ == "__main__":

@@ -159,10 +159,12 @@ def test_procrustes_recovers_pure_rotations():
 # ------------------------------------------------------------------------------------------------
 # the whole algorithm
 # ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("bas_relief", [False, True])
 @pytest.mark.parametrize("kind", ["points", "lines", "both"])
-def test_noise_free_reconstruction_is_exact(kind):
+def test_noise_free_reconstruction_is_exact(kind, bas_relief):
     q, seg, truth = perspective_scene(5)
-    res = ow.oliensis_werman(None if kind == "lines" else q, None if kind == "points" else seg)
+    res = ow.oliensis_werman(None if kind == "lines" else q, None if kind == "points" else seg,
+                             bas_relief=bas_relief)
     assert res.status == "ok" and res.usable
     # round-off: the fixed point of 3.6 is the exact solution, reached to ~1e-13
     assert all(v < 1e-9 for v in errors(res, truth).values())
@@ -206,6 +208,49 @@ def test_errors_grow_smoothly_with_noise_and_residual_is_of_noise_size():
     # point reprojection RMS: a maximum-likelihood fit would leave sqrt(1 - params/obs) sigma
     # = 0.85 sigma here; this (non-ML) method leaves ~1.2 sigma in this scene. Bounds 0.85-1.6.
     assert np.all((np.array(rms) / sigmas > 0.85) & (np.array(rms) / sigmas < 1.6))
+
+
+def test_bas_relief_offset_recovers_a_planted_offset():
+    # noise-free shifts at the true motion explain the true structure exactly; offsetting it by
+    # c0 (1/Q_z + c0, B - c0 z off A) must be undone, c = -c0, to round-off
+    q, seg, truth = perspective_scene(10)
+    A = ow.segment_normals(seg)
+    zeta = 1 / truth["Q"][:, 2]
+    B = true_B(truth["L1"], truth["L2"])
+    w_up, w_lo, _ = ow.line_weights(seg[0])
+    D = ow._shift_matrix(q, A, truth["R"], zeta, B, truth["T"], w_up, w_lo)
+    Psi = ow._rotational_flows(q[0], A[0], w_up, w_lo)
+    z_off = np.array([0.0, 0.0, 1.0]) - A[0][:, 2:] * A[0]
+    Phi_offset = ow._translational_flows(q[0], A[0], np.ones_like(zeta), -z_off, w_up, w_lo)
+    c0 = 0.1 * zeta.mean()
+    Phi = ow._translational_flows(q[0], A[0], zeta + c0, B - c0 * z_off, w_up, w_lo)
+    c = ow.bas_relief_offset(D, Phi, Phi_offset, Psi)
+    assert abs(c + c0) < 1e-10 * zeta.mean()  # round-off of the Gauss-Newton steps
+    # on a line, B.(x, y, 1) = -1/Z: the offset moves it by -c0, as the points' 1/Q_z by +c0
+    p = ow.homogeneous(seg[0, :, 0])
+    assert np.allclose(np.sum(z_off * p, -1), 1.0) and np.abs(np.sum(z_off * A[0], -1)).max() < 1e-15
+    with pytest.raises(ValueError, match="expected D"):
+        ow.bas_relief_offset(D[:, 1:], Phi, Phi_offset, Psi)
+
+
+def test_bas_relief_recomputation_reduces_the_errors():
+    # end of 3.6: the common offset of the structure is the component noise corrupts most (it is
+    # ~5-15x the rest of the error in 1/Z at 1 px). Recomputing it roughly halves the error in Z,
+    # and (less) improves B, T and the rotations. 12 sequences at 1 px, 14 points + 14 lines.
+    ratios = []
+    for seed in range(12):
+        q, seg, truth = perspective_scene(300 + seed, n_images=11, n_points=14, n_lines=14,
+                                          sigma=1e-3)
+        e0 = errors(ow.oliensis_werman(q, seg), truth)
+        res = ow.oliensis_werman(q, seg, bas_relief=True)
+        assert res.usable
+        e1 = errors(res, truth)
+        ratios.append([e1[k] / e0[k] for k in ("Z", "B", "T", "R_deg")])
+    median = np.median(ratios, axis=0)
+    # these 12 sequences give median ratios 0.37 (Z), 0.82 (B), 0.92 (T), 0.83 (rotation); the
+    # bounds leave room for other seeds (12 other draws with 28 points: 0.47, 0.78, 0.92, 0.84)
+    # and each is strictly below "no change"
+    assert median[0] < 0.7 and median[1] < 0.95 and np.all(median[2:] < 1.0)
 
 
 def test_coplanar_camera_centres_are_degenerate():

@@ -16,7 +16,9 @@ Pipeline (section 3):
    points and the ``B`` of the lines, the translations, and the residual rotations (3.5);
 5. bias corrections of 3.6 -- upper line components weighted by ``1/fov``, ``T_z`` by ``fov`` and
    ``Phi_z`` by ``1/fov`` -- and iteration: shifts multiplied by ``1 - T_z/Q_z`` (points) and
-   ``1 + B.T`` (lines), rotations re-compensated, until nothing changes.
+   ``1 + B.T`` (lines), rotations re-compensated, until nothing changes; optionally
+   (``bas_relief=True``) the bas-relief-affected component of the structure, the common offset
+   of ``1/Q_z`` and ``-B_z``, recomputed in every pass from the shift matrix with the rest fixed.
 
 Sign of ``B``: section 2 defines ``B.Q = -1`` on the line, but 3.3 writes the homogeneous plane as
 ``(B; -1)``, i.e. ``B.Q = +1``, and derives eq. (3)--(4) and the correction ``1 - B.T`` with that
@@ -371,6 +373,56 @@ def _structure(Phi_hat, q0, A0, kappa, w_up, w_lo):
     return zeta, B_U[:, None] * P_U + B_L[:, None] * P_L
 
 
+def bas_relief_offset(D, Phi, Phi_offset, Psi, max_steps=20):
+    """The common offset ``c`` of the structure, ``1/Q_z -> 1/Q_z + c`` and ``B -> B - c z``,
+    that best explains the shift matrix with the rest of the structure held fixed.
+
+    This is the component that the bas-relief ambiguity leaves poorly determined (end of 3.6):
+    its translational flow ``c (q T_z - [T]_2)`` is nearly a rotational flow over a small field of
+    view, so ``H`` nearly annihilates it and noise mixes it into the factorisation's structure.
+    It is recomputed by minimising ``|C^(-1/2) (D - T Phi(c)^T - omega Psi^T)|^2`` over ``c``
+    and every image's ``T, omega``: Gauss--Newton in ``c`` with ``T, omega`` eliminated by
+    linear least squares (the left factor ``C^(-1/2)`` does not change them).
+
+    Parameters
+    ----------
+    D : (n_images - 1, N_tot) array
+        Rotation-compensated, translation-corrected shift matrix.
+    Phi, Phi_offset : (N_tot, 3) arrays
+        Translational flows of the current structure and their derivative with respect to ``c``.
+    Psi : (N_tot, 3) array
+        Rotational flows.
+    max_steps : int
+        Gauss--Newton steps at most.
+
+    Returns
+    -------
+    float
+        ``c``, in the units of the structure behind ``Phi``.
+    """
+    if D.shape[1] != Phi.shape[0] or Phi.shape != Phi_offset.shape or Psi.shape != Phi.shape:
+        raise ValueError(f"expected D (k, N), Phi, Phi_offset, Psi (N, 3); got {D.shape}, "
+                         f"{Phi.shape}, {Phi_offset.shape}, {Psi.shape}")
+    W = c_inverse_sqrt(len(D))
+    WD = W @ D
+    c = 0.0
+    for _ in range(max_steps):
+        G = np.hstack([Phi + c * Phi_offset, Psi])
+        Qg = np.linalg.qr(G)[0]
+        X = np.linalg.lstsq(G, D.T, rcond=None)[0].T  # [T, omega] per image
+        r = WD - (WD @ Qg) @ Qg.T  # W D (I - P_G)
+        J = W @ X[:, :3] @ Phi_offset.T
+        J -= (J @ Qg) @ Qg.T
+        denominator = np.sum(J * J)
+        if not denominator > 0:
+            return c
+        step = np.sum(r * J) / denominator
+        c += step
+        if abs(step) <= _CONVERGED * np.abs(Phi).max():
+            break
+    return c
+
+
 def _cheirality_votes(zeta, B, segments_xy0):
     """+1 per feature in front of the reference camera, -1 behind."""
     mid = homogeneous(segments_xy0.mean(axis=1))
@@ -378,36 +430,95 @@ def _cheirality_votes(zeta, B, segments_xy0):
     return np.sum(np.sign(zeta)) + np.sum(depth_sign)
 
 
-def _basic_pass(q, A, segments_xy, R, zeta, B, T, kappa, w_up, w_lo):
+def _basic_pass(q, A, segments_xy, R, zeta, B, T, kappa, w_up, w_lo, bas_relief):
     """One pass of 3.5: returns zeta, B, T (n, 3), residual rotation vectors (n, 3), singular
-    values of D_CH and whether the rank-3 / U-Omega steps were well-posed."""
-    n = len(q)
+    values of D_CH and whether the rank-3 / U-Omega steps were well-posed. ``bas_relief``
+    recomputes the structure's common offset by :func:`bas_relief_offset`."""
     D = _shift_matrix(q, A, R, zeta, B, T, w_up, w_lo)
     Psi = _rotational_flows(q[0], A[0], w_up, w_lo)
-    vs = householder_annihilator(Psi)
-    D_CH = c_inverse_sqrt(n - 1) @ apply_H(vs, D.T).T
-    _, sig, Vt = np.linalg.svd(D_CH, full_matrices=False)
-    S3 = Vt[:3].T
-    E = np.hstack([apply_Ht(vs, S3), Psi])
-    cons = _motion_constraints(E, q[0], A[0], kappa)
-    _, sig_c, Vt_c = np.linalg.svd(cons, full_matrices=False)
-    Theta = Vt_c[-1].reshape(3, 6).T
+    vs, D_CH, sig, E = factor_shift_matrix(D, Psi)
+    Theta, theta_posed = solve_theta(_motion_constraints(E, q[0], A[0], kappa))
     zeta, B = _structure(E @ Theta, q[0], A[0], kappa, w_up, w_lo)
     if _cheirality_votes(zeta, B, segments_xy[0]) < 0:
         zeta, B = -zeta, -B
-    Phi = _translational_flows(q[0], A[0], zeta, B, w_up, w_lo)
+    if bas_relief:
+        z_in_planes = np.array([0.0, 0.0, 1.0]) - A[0][:, 2:] * A[0]  # z projected off each A
+        c = bas_relief_offset(D, _translational_flows(q[0], A[0], zeta, B, w_up, w_lo),
+                              _translational_flows(q[0], A[0], np.ones_like(zeta), -z_in_planes,
+                                                   w_up, w_lo), Psi)
+        zeta, B = zeta + c, B - c * z_in_planes
+    T, omega, scale = motion_from_flows(D, D_CH, vs, _translational_flows(
+        q[0], A[0], zeta, B, w_up, w_lo), Psi)
+    return (zeta * scale, B * scale, T, omega, sig, bool(has_rank_gap(sig) and theta_posed))
+
+
+def factor_shift_matrix(D, Psi):
+    """Steps 1--2 of 3.5 up to the constraints: ``H``, ``D_CH`` and its rank-3 factor.
+
+    Parameters
+    ----------
+    D : (n_images - 1, N_tot) array
+        Shift matrix (its columns weighted by the data weights).
+    Psi : (N_tot, 3) array
+        Total rotational flows, same weights.
+
+    Returns
+    -------
+    vs : list of 3 arrays
+        The Householder vectors of ``H`` (:func:`householder_annihilator`).
+    D_CH : (n_images - 1, N_tot - 3) array
+        ``C^(-1/2) D H^T``.
+    sig : (k,) array
+        Singular values of ``D_CH``.
+    E : (N_tot, 6) array
+        ``[H^T S^(3), Psi]``: eq. (10) reads ``Phi = E Theta`` with ``Theta = (U; Omega)``.
+    """
+    if D.ndim != 2 or Psi.shape != (D.shape[1], 3):
+        raise ValueError(f"expected D (k, N) and Psi (N, 3), got {D.shape} and {Psi.shape}")
+    vs = householder_annihilator(Psi)
+    D_CH = c_inverse_sqrt(len(D)) @ apply_H(vs, D.T).T
+    _, sig, Vt = np.linalg.svd(D_CH, full_matrices=False)
+    return vs, D_CH, sig, np.hstack([apply_Ht(vs, Vt[:3].T), Psi])
+
+
+def solve_theta(constraints):
+    """``Theta (6, 3)`` spanning the null space of ``constraints (k, 18)`` (columns ``theta_x,
+    theta_y, theta_z``), and whether it is one-dimensional beyond round-off."""
+    _, sig_c, Vt_c = np.linalg.svd(constraints, full_matrices=False)
+    return Vt_c[-1].reshape(3, 6).T, bool(sig_c[-2] > 1e-9 * sig_c[0])
+
+
+def has_rank_gap(sig):
+    """Rank 3 with a clear gap in the singular values of ``D_CH``: coplanar centres leave
+    ``sig[2] ~ sig[3]`` (from second-order terms and noise), a non-degenerate sequence has
+    ``sig[2] >~ 10 sig[3]`` at 1 px noise."""
+    return sig[2] > _RANK_GAP * sig[3] if len(sig) > 3 else sig[2] > 1e-9 * sig[0]
+
+
+def motion_from_flows(D, D_CH, vs, Phi, Psi):
+    """Steps 4--5 of 3.5: translations by least squares on ``D_CH ~ C^(-1/2) T Phi^T H^T``, then
+    the residual rotations from ``D - T Phi^T ~ omega Psi^T``.
+
+    Parameters
+    ----------
+    D : (n_images - 1, N_tot) array; D_CH : (n_images - 1, N_tot - 3) array; vs : ``H``
+    Phi, Psi : (N_tot, 3) arrays
+        Translational flows of the recovered structure, rotational flows.
+
+    Returns
+    -------
+    T : (n_images, 3) array
+        Camera centres with ``T[0] = 0``, scaled to ``mean_i |T_i|^2 = 1``.
+    omega : (n_images, 3) array
+        Residual rotation vectors, ``omega[0] = 0``.
+    scale : float
+        The factor that multiplies the structure behind ``Phi`` into the same global scale.
+    """
     HPhi = apply_H(vs, Phi)
-    T_rows = c_sqrt(n - 1) @ D_CH @ HPhi @ np.linalg.inv(HPhi.T @ HPhi)
+    T_rows = c_sqrt(len(D)) @ D_CH @ HPhi @ np.linalg.inv(HPhi.T @ HPhi)
     omega = np.linalg.lstsq(Psi, (D - T_rows @ Phi.T).T, rcond=None)[0].T
-    T = np.vstack([np.zeros(3), T_rows])
-    scale = np.sqrt(np.mean(np.sum(T[1:] ** 2, -1)))
-    # rank 3 with a clear gap (coplanar centres leave sig[2] ~ sig[3], from second-order terms
-    # and noise; a non-degenerate sequence has sig[2] >~ 10 sig[3] at 1 px noise), and a 1-D
-    # solution for Theta (beyond round-off)
-    gap = sig[2] > _RANK_GAP * sig[3] if len(sig) > 3 else sig[2] > 1e-9 * sig[0]
-    well_posed = bool(gap and sig_c[-2] > 1e-9 * sig_c[0])
-    return (zeta * scale, B * scale, T / scale, np.vstack([np.zeros(3), omega]), sig,
-            well_posed)
+    scale = float(np.sqrt(np.mean(np.sum(T_rows ** 2, -1))))
+    return (np.vstack([np.zeros(3), T_rows / scale]), np.vstack([np.zeros(3), omega]), scale)
 
 
 def noise_from_singular_values(sig, n_rows, n_cols):
@@ -511,7 +622,7 @@ def _check_result(depths, rep, noise, kappa, T):
 
 
 def oliensis_werman(points_xy=None, segments_xy=None, *, line_weight=1.0,
-                    line_rotation_weight=1.0, max_iterations=50):
+                    line_rotation_weight=1.0, max_iterations=50, bas_relief=False):
     """Structure and motion from points and/or lines over a short perspective sequence.
 
     Parameters
@@ -530,6 +641,10 @@ def oliensis_werman(points_xy=None, segments_xy=None, *, line_weight=1.0,
         Multiplies ``mu`` of eq. (1), likewise.
     max_iterations : int
         Passes of the basic algorithm (3.6); 1 gives the uncorrected first-order estimate.
+    bas_relief : bool
+        In every pass, recompute the component of the structure that the bas-relief ambiguity
+        affects (the common offset of ``1/Q_z`` and ``-B_z``, end of 3.6) from the shift matrix
+        with the rest of the structure fixed: :func:`bas_relief_offset`.
 
     Returns
     -------
@@ -553,7 +668,8 @@ def oliensis_werman(points_xy=None, segments_xy=None, *, line_weight=1.0,
     status, message = "not_converged", f"still changing after {max_iterations} passes"
     for it in range(1, max_iterations + 1):
         zeta_new, B, T_new, omega, sig, well_posed = _basic_pass(
-            q, A, segments_xy, R, zeta, B, T, kappa, w_up * line_weight, w_lo * line_weight)
+            q, A, segments_xy, R, zeta, B, T, kappa, w_up * line_weight, w_lo * line_weight,
+            bas_relief)
         R = np.einsum("fij,fjk->fik", R, rodrigues(omega))
         change = max(np.abs(omega).max(), np.abs(T_new - T).max())
         zeta, T = zeta_new, T_new
