@@ -444,23 +444,50 @@ class LineResult:
         m = end.size // 2
         first, second = end[:m], end[m:]          # uv1 rows, then uv2 rows in the same order
         s = (inp.ipoint[first] - inp.n_track_points) // 2
+        rejected = np.zeros(len(inp.uv), bool) if self.rejected is None else self.rejected
         return {"frame": inp.frame_ids[inp.iframe[first]], "segment": inp.segment_ids[s],
                 "observed": np.stack([inp.uv[first], inp.uv[second]], axis=1),
-                "predicted": np.stack([uv[first], uv[second]], axis=1)}
+                "predicted": np.stack([uv[first], uv[second]], axis=1),
+                "rejected": np.stack([rejected[first], rejected[second]], axis=1)}
+
+    def point_observations(self) -> dict:
+        """:meth:`observations` of the point tracks only (the report's ``observations`` when the
+        segments go in as :meth:`segment_observations`)."""
+        pts = ~self.inputs.is_endpoint
+        return {k: v[pts] for k, v in self.observations().items() if k != "is_endpoint"}
+
+    def rms_px(self) -> float:
+        """RMS image error (pixels) over the observations not rejected, one term per observation:
+        ``|predicted - observed|`` for a point, the distance from its observed line for an endpoint
+        (the report's ``image_rms_px``)."""
+        inp, uv = self.inputs, self.model.project(self.params)
+        sq = np.sum((uv - inp.uv) ** 2, axis=1)
+        e = inp.is_endpoint
+        sq[e] = perpendicular_px(inp, uv) ** 2
+        used = np.ones(len(sq), bool) if self.rejected is None else ~self.rejected
+        return float(np.sqrt(np.mean(sq[used]))) if used.any() else float("nan")
 
     def to_json(self) -> dict:
-        """A JSON-ready summary: status, iterations, image errors, angles, points and segments."""
+        """A JSON-ready summary: status, iterations, image errors (``rms_px`` as :meth:`rms_px`),
+        angles (``angles_deg`` per frame id ``0..max``, null for a frame without observations),
+        ``c`` (the object-frame point on the rotation axis), points and segments."""
         angles = self.angles_deg()
+        if angles is not None:
+            by_id = [None] * (int(self.inputs.frame_ids.max()) + 1)
+            for fid, a in zip(self.inputs.frame_ids, angles):
+                by_id[int(fid)] = float(a)
+            angles = by_id
         pts = ~self.inputs.is_endpoint
         r = self.model.project(self.params)[pts] - self.inputs.uv[pts]
         return {"status": self.status, "message": self.message, "usable": self.usable,
                 "mode": "turntable" if self.model.motion == "turntable" else "free",
                 "iterations": int(self.iterations), "reflected": self.reflected,
+                "rms_px": _json_number(self.rms_px()),
                 "perp_rms_px": _json_number(self.perpendicular_rms_px()),
                 "point_rms_px": float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if r.size else None,
                 "rejected": int(0 if self.rejected is None else self.rejected.sum()),
                 "frame_ids": self.inputs.frame_ids.tolist(),
-                "angles_deg": None if angles is None else angles.tolist(),
+                "angles_deg": angles, "c": self.model.value(self.params, "c").tolist(),
                 "points": [{"track": int(t), "xyz": x.tolist()}
                            for t, x in zip(self.inputs.track_ids, self.points_xyz())],
                 "segments": [{"segment": int(sid), "xyz1": e[0].tolist(), "xyz2": e[1].tolist()}

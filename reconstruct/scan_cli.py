@@ -50,10 +50,11 @@ start (--init):
 
 line segments (--segments segments.csv, header frame,segment,u1,v1,u2,v2):
   segments, with INPUT (a tracks.csv) optional, reconstructed together (sections 5, 8.3) with
-  the camera known: needs --calibration; no --refine-camera, no --report, no image folder.
-  Outputs scan.json (reconstruct.lines.LineResult.to_json: angles_deg, perp_rms_px, points,
-  segments [{{segment, xyz1, xyz2}}], history) and points.ply (points and segment endpoints with
-  an edge element per segment). --init: plane, oliensis or quan-kanade (segments alone).
+  the camera known: needs --calibration; no --refine-camera, no image folder.
+  Outputs scan.json (reconstruct.lines.LineResult.to_json: angles_deg, rms_px, perp_rms_px,
+  points, segments [{{segment, xyz1, xyz2}}], history) and points.ply (points and segment
+  endpoints with an edge element per segment); --report draws the segments. --init: plane,
+  oliensis or quan-kanade (segments alone).
 
 camera:
   --calibration calib.json   the camera is known (calibrate-camera's output); --refine-camera
@@ -265,9 +266,8 @@ def check_segment_options(args) -> None:
     if args.calibration is None:
         raise ValueError("--segments needs --calibration (line segments are reconstructed with "
                          "the camera known)")
-    for given, option in ((args.refine_camera, "--refine-camera"), (args.report, "--report")):
-        if given:
-            raise ValueError(f"--segments does not take {option}")
+    if args.refine_camera:
+        raise ValueError("--segments does not take --refine-camera")
     if args.input is not None and Path(args.input).is_dir():
         raise ValueError("with --segments INPUT must be a tracks.csv, not an images folder")
     if args.init == "tomasi-kanade":
@@ -291,13 +291,17 @@ def run_segments(args) -> int:
     segments = read_segments(args.segments)
     tracks = read_tracks(args.input) if args.input is not None else None
     camera = Camera.from_calib_json(read_json(args.calibration, "--calibration"))
-    truth = None
+    truth, report_truth = None, None
     if args.truth:
+        truth_json = read_json(args.truth, "--truth")
         try:
-            truth = LineTruth.from_sim_truth(read_json(args.truth, "--truth"))
+            truth = LineTruth.from_sim_truth(truth_json)
         except (KeyError, TypeError, IndexError, ValueError):
             raise ValueError(f"--truth {args.truth} must be turntable-sim's truth.json (points, "
                              "and segments for a lines scene)") from None
+        # the report pairs truth points with tracks by id: a lines scene's points are its endpoints
+        report_truth = ({k: v for k, v in truth_json.items() if k != "points"}
+                        if truth.points is None else truth_json)
     inputs = segment_problem_inputs(segments, tracks, sigma_px=args.sigma)
     options = LineSfmOptions(args.mode, reject_sigma=None if args.no_reject else 3.0,
                              depth_check=args.init == "plane")
@@ -314,11 +318,17 @@ def run_segments(args) -> int:
         print(f"{PROG}: error: reconstruction not usable ({res.status}): {res.message}",
               file=sys.stderr)
         return EXIT_NOT_USABLE
-    scan = res.to_json()
+    scan = dict(res.to_json(), image_size=None if camera.image_size is None else list(camera.image_size))
     files = {"scan.json": json.dumps(scan, indent=1, allow_nan=False) + "\n",
              "points.ply": ply_line_set(res.points_xyz(), res.segments_xyz())}
     Path(args.out).mkdir(parents=True, exist_ok=True)
     write_all(args.out, files)
+    if args.report:
+        from reconstruct.report import write_scan_report
+        write_scan_report(args.report, {k: v for k, v in scan.items() if v is not None},
+                          res.point_observations(), segments=res.segments_xyz(),
+                          camera_centres_in_obj=res.camera_centres_in_obj(), truth=report_truth,
+                          segment_observations=res.segment_observations())
     if not args.quiet:
         point_rms = "" if scan["point_rms_px"] is None else f", point RMS {scan['point_rms_px']:.3g} px"
         print(f"{PROG}: {len(scan['segments'])} segments and {len(scan['points'])} points over "

@@ -398,3 +398,69 @@ def test_truth_that_does_not_match_the_track_ids_is_not_drawn():
     # unrelated points align with a scale near 0: about the whole spread remains (60 points: the
     # chance correlation left is a few per cent)
     assert aligned is None and fraction > 0.9 > UNRELATED_TRUTH
+
+
+def fake_segment_scan(seed=0, n_segments=20, n_frames=8, slide_px=4.0):
+    """A segments-only scan (no point tracks): the truth's segments observed with noise SIGMA_PX
+    across and along each endpoint, the reprojections on the true segments slid ``slide_px`` along
+    them (a slide the perpendicular error must not see)."""
+    scan, obs, _, centres, truth = fake_scan(seed, n_points=2 * n_segments, n_frames=n_frames)
+    rng = np.random.default_rng(seed + 100)
+    K, R, t, c = fake_rig()
+    true_pts = np.asarray(truth["points"])
+    ends = true_pts.reshape(n_segments, 2, 3)
+    rows = []
+    for j, a in enumerate(np.radians(scan["angles_deg"])):
+        uv = project(K, R, t, c, a, ends.reshape(-1, 3)).reshape(n_segments, 2, 2)
+        d = (uv[:, 1] - uv[:, 0]) / np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1)[:, None]
+        observed = uv + rng.normal(0, SIGMA_PX, uv.shape)
+        predicted = uv + slide_px * d[:, None]
+        rows.append((np.full(n_segments, j), np.arange(n_segments), observed, predicted))
+    f, s, o, p = (np.concatenate(x) for x in zip(*rows))
+    seg_obs = {"frame": f, "segment": s, "observed": o, "predicted": p,
+               "rejected": np.zeros((len(f), 2), bool)}
+    # independent of the report's code: distance of each predicted endpoint to the observed line
+    # through both observed endpoints, |cross(b - a, p - a)| / |b - a|
+    ab, ap = o[:, 1] - o[:, 0], p - o[:, :1]
+    perp = np.abs(ab[:, None, 0] * ap[..., 1] - ab[:, None, 1] * ap[..., 0]) / np.linalg.norm(ab, axis=1)[:, None]
+    est_ends = np.asarray([q["xyz"] for q in scan["points"]]).reshape(n_segments, 2, 3)
+    scan.update(points=[], rms_px=float(np.sqrt(np.mean(perp ** 2))))
+    empty = {"frame": np.zeros(0, int), "point": np.zeros(0, int), "uv_observed": np.zeros((0, 2)),
+             "uv_predicted": np.zeros((0, 2)), "rejected": np.zeros(0, bool)}
+    return scan, empty, seg_obs, est_ends, centres, {"angles_deg": truth["angles_deg"]}
+
+
+def test_segment_scan_report_draws_segments_and_measures_across_the_line(tmp_path):
+    scan, obs, seg_obs, ends, centres, truth = fake_segment_scan()
+    html_path = write_scan_report(tmp_path / "rep", scan, obs, ends, centres, truth,
+                                  segment_observations=seg_obs)
+    report = load_strict_json(tmp_path / "rep" / "report.json")
+    figures = {f["id"]: f["data"] for f in report["figures"]}
+    # no point tracks: no point figures; the segment figures instead
+    assert list(figures) == ["scan_side", "scan_top", "scan_cameras", "scan_segments",
+                             "scan_convergence", "scan_segment_residuals", "scan_angles"]
+    assert img_sources(html_path.read_text()) == [f["file"] for f in report["figures"]]
+    # scan['rms_px'] is the perpendicular RMS computed independently: no mismatch note
+    assert report["notes"] == []
+    perp = figures["scan_segment_residuals"]["overall_rms_px"]
+    # the 4 px slide along the lines is not counted; what is left is the injected noise (320
+    # endpoint distances: the RMS of 320 normal draws is within ~4 % of sigma, 15 % is 3.5 sd)
+    assert abs(perp - SIGMA_PX) < 0.15 * SIGMA_PX
+    assert figures["scan_segments"]["n_segments"] == 20
+    for view in ("side", "top"):
+        img = cv2.imread(str(tmp_path / "rep" / f"scan_{view}.png"))
+        orange = np.sum((img[..., 2] > 200) & (img[..., 1] > 100) & (img[..., 1] < 180) & (img[..., 0] < 60))
+        assert orange > 50, f"no segments drawn in the {view} view"
+    rows = {r["name"]: r["value"] for r in report["table"]}
+    assert rows["n_segments"] == 20 and rows["n_points"] == 0
+
+
+def test_bad_segment_observations_raise(tmp_path):
+    scan, obs, seg_obs, ends, centres, truth = fake_segment_scan()
+    with pytest.raises(ValueError, match=r"segment_observations\['rejected'\] must have shape"):
+        write_scan_report(tmp_path / "rep", scan, obs, ends,
+                          segment_observations=dict(seg_obs, rejected=seg_obs["rejected"][:, 0]))
+    seg_obs["observed"][3, 1] = seg_obs["observed"][3, 0]
+    with pytest.raises(ValueError, match="zero-length"):
+        write_scan_report(tmp_path / "rep", scan, obs, ends, segment_observations=seg_obs)
+    assert not (tmp_path / "rep").exists()

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from test_report import dot_image, fake_calibration, fake_scan
+from test_report import dot_image, fake_calibration, fake_scan, fake_segment_scan
 
 from reconstruct.report import write_calibration_report, write_scan_report
 
@@ -187,16 +187,20 @@ def test_checker_sees_broken_images_and_console_errors(tmp_path):
 
 @needs_chromium
 def test_reports_open_cleanly_in_headless_chromium():
-    """Both reports (synthetic results) load every image without a console error."""
+    """The calibration, scan and segment-scan reports (synthetic results) load every image without
+    a console error."""
     if OUTPUT.exists():
         shutil.rmtree(OUTPUT)
     OUTPUT.mkdir(parents=True)
     calib, obs, truth = fake_calibration()
     image = dot_image(OUTPUT / "frame0.png", obs, 0)
     scan, scan_obs, segments, centres, scan_truth = fake_scan()
+    lines = fake_segment_scan()
     pages = {
         "calibration": write_calibration_report(OUTPUT / "calibration", calib, obs, truth, image),
         "scan": write_scan_report(OUTPUT / "scan", scan, scan_obs, segments, centres, scan_truth),
+        "segments": write_scan_report(OUTPUT / "segments", *lines[:2], *lines[3:],
+                                      segment_observations=lines[2]),
     }
     for name, html_path in pages.items():
         n_figures = len(json.loads((html_path.parent / "report.json").read_text())["figures"])

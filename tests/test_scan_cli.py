@@ -212,6 +212,24 @@ def test_segments_write_scan_json_and_a_ply_with_edges(cube, tmp_path, capsys):
     assert "element vertex 30" in ply and "element edge 15" in ply
 
 
+def test_segments_report_draws_the_segments(cube, tmp_path, capsys):
+    out, rep = tmp_path / "lines", tmp_path / "report"
+    code, err = run(["--segments", cube / "segments.csv", "--out", out, "--calibration",
+                     cube / "truth.json", "--truth", cube / "truth.json", "--report", rep, "--quiet"],
+                    capsys)
+    assert code == EXIT_OK and err == ""
+    report = json.loads((rep / "report.json").read_text())
+    figures = {f["id"]: f["data"] for f in report["figures"]}
+    assert {"scan_side", "scan_segments", "scan_segment_residuals", "scan_convergence",
+            "scan_angles"} <= set(figures) and "scan_tracks" not in figures
+    # scan.json's rms_px is the report's own image RMS (perpendicular for endpoints): no note
+    assert report["notes"] == []
+    # zero noise: the reprojected endpoints lie on their observed lines (6-decimal segment file)
+    assert figures["scan_segment_residuals"]["overall_rms_px"] < 1e-4
+    # the true angles (4 deg steps) are recovered exactly up to the common offset
+    assert figures["scan_angles"]["rms_deg"] < 1e-4
+
+
 def test_segments_from_quan_kanade(cube, tmp_path, capsys):
     out = tmp_path / "qk"
     code, err = run(["--segments", cube / "segments.csv", "--out", out, "--calibration",
@@ -223,7 +241,6 @@ def test_segments_from_quan_kanade(cube, tmp_path, capsys):
 
 @pytest.mark.parametrize("extra, says", [
     (["--refine-camera"], "--refine-camera"),
-    (["--report", "REPORT"], "--report"),
     (["--init", "tomasi-kanade"], "tomasi-kanade"),
     (["TRACKS", "--init", "oliensis"], "segments alone"),
     (["--no-calibration"], "needs --calibration"),
@@ -232,7 +249,7 @@ def test_bad_segment_combinations_are_one_line_exit_2(cube, sphere, tmp_path, ca
     argv = ["--segments", cube / "segments.csv", "--out", tmp_path / "s", "--quiet"]
     if "--no-calibration" not in extra:
         argv += ["--calibration", cube / "truth.json"]
-    subs = {"REPORT": tmp_path / "r", "TRACKS": sphere / "tracks.csv"}
+    subs = {"TRACKS": sphere / "tracks.csv"}
     argv += [subs.get(a, a) for a in extra if a != "--no-calibration"]
     code, err = run(argv, capsys)
     assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and says in err, err

@@ -51,16 +51,16 @@ class Observations:
         return ~self.rejected & np.all(np.isfinite(self.uv_predicted), axis=1)
 
 
-def _int_array(values, name: str) -> np.ndarray:
+def _int_array(values, name: str, what: str = "observations") -> np.ndarray:
     arr = np.asarray(values)
     if arr.ndim != 1:
-        raise ValueError(f"observations[{name!r}] must have shape (N,), got {arr.shape}")
+        raise ValueError(f"{what}[{name!r}] must have shape (N,), got {arr.shape}")
     if arr.size and not np.issubdtype(arr.dtype, np.integer):
         if not (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr))):
-            raise ValueError(f"observations[{name!r}] must hold integers, got dtype {arr.dtype}")
+            raise ValueError(f"{what}[{name!r}] must hold integers, got dtype {arr.dtype}")
     arr = arr.astype(np.int64)
     if np.any(arr < 0):
-        raise ValueError(f"observations[{name!r}] must be non-negative indices")
+        raise ValueError(f"{what}[{name!r}] must be non-negative indices")
     return arr
 
 
@@ -100,6 +100,82 @@ def parse_observations(observations) -> Observations:
     if not np.all(np.isfinite(uv_obs)):
         raise ValueError("observations['uv_observed'] must be finite")
     return Observations(frame, point, uv_obs, uv_pred, rejected.astype(bool))
+
+
+@dataclass(frozen=True)
+class SegmentObservations:
+    """Observed line segments of one result and their reprojections, one row per segment seen in a
+    frame.
+
+    Attributes
+    ----------
+    frame : (M,) int, frame index.
+    segment : (M,) int, segment id.
+    observed : (M, 2, 2) float, the observed endpoints ``(u, v)`` in pixels.
+    predicted : (M, 2, 2) float, the reprojected endpoints of the estimate (non-finite where none).
+    rejected : (M, 2) bool, each endpoint observation rejected by the robust pass.
+    """
+
+    frame: np.ndarray
+    segment: np.ndarray
+    observed: np.ndarray
+    predicted: np.ndarray
+    rejected: np.ndarray
+
+    @property
+    def perpendicular_px(self) -> np.ndarray:
+        """``(M, 2)`` signed distance (pixels) of each reprojected endpoint from its observed line,
+        the paper's image error for lines (section 8.3)."""
+        d = self.observed[:, 1] - self.observed[:, 0]
+        n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.linalg.norm(d, axis=1)[:, None]
+        return np.einsum("mk,mek->me", n, self.predicted - self.observed[:, :1])
+
+    @property
+    def used(self) -> np.ndarray:
+        """(M, 2) bool: endpoint observations not rejected and predictable."""
+        return ~self.rejected & np.all(np.isfinite(self.predicted), axis=2)
+
+
+def parse_segment_observations(segment_observations) -> SegmentObservations:
+    """Check and normalise the ``segment_observations`` mapping.
+
+    Parameters
+    ----------
+    segment_observations : mapping with ``frame (M,)``, ``segment (M,)``, ``observed (M, 2, 2)``,
+        ``predicted (M, 2, 2)`` and ``rejected (M, 2)`` (array-likes;
+        ``reconstruct.lines.LineResult.segment_observations()``).
+
+    Raises
+    ------
+    ValueError
+        A key is missing, a shape disagrees, ``observed`` is not finite or an observed segment has
+        zero length.
+    """
+    if not hasattr(segment_observations, "keys"):
+        raise ValueError(f"segment_observations must be a mapping, got "
+                         f"{type(segment_observations).__name__}")
+    needed = ("frame", "segment", "observed", "predicted", "rejected")
+    missing = [k for k in needed if k not in segment_observations]
+    if missing:
+        raise ValueError(f"segment_observations is missing {missing}; expected keys {list(needed)}")
+    frame = _int_array(segment_observations["frame"], "frame", "segment_observations")
+    segment = _int_array(segment_observations["segment"], "segment", "segment_observations")
+    m = frame.shape[0]
+    observed = np.asarray(segment_observations["observed"], float)
+    predicted = np.asarray(segment_observations["predicted"], float)
+    rejected = np.asarray(segment_observations["rejected"])
+    for name, arr, shape in (("segment", segment, (m,)), ("observed", observed, (m, 2, 2)),
+                             ("predicted", predicted, (m, 2, 2)), ("rejected", rejected, (m, 2))):
+        if arr.shape != shape:
+            raise ValueError(f"segment_observations[{name!r}] must have shape {shape} to match frame "
+                             f"(M={m}), got {arr.shape}")
+    if rejected.size and rejected.dtype != bool and not np.all(np.isin(rejected, (0, 1))):
+        raise ValueError("segment_observations['rejected'] must hold booleans")
+    if not np.all(np.isfinite(observed)):
+        raise ValueError("segment_observations['observed'] must be finite")
+    if np.any(np.linalg.norm(observed[:, 1] - observed[:, 0], axis=1) == 0):
+        raise ValueError("segment_observations['observed'] has a zero-length segment (no normal)")
+    return SegmentObservations(frame, segment, observed, predicted, rejected.astype(bool))
 
 
 def require_keys(result, needed, what: str) -> None:

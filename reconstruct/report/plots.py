@@ -13,8 +13,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from reconstruct.report.contract import Observations, history_breaks, history_traces
-from reconstruct.report.stats import angle_errors_deg, arrow_scale, rms_px
+from reconstruct.report.contract import Observations, SegmentObservations, history_breaks, history_traces
+from reconstruct.report.stats import angle_errors_deg, arrow_scale, frame_rms, rms_px
 
 DPI = 100
 
@@ -154,23 +154,33 @@ def residual_histogram_figure(obs: Observations) -> tuple[Figure, dict]:
     axes = fig.subplots(1, 2)
     data = {}
     for ax, k, name in zip(axes, (0, 1), ("u", "v")):
-        comp = e[:, k]
-        sigma = float(np.sqrt(np.mean(comp ** 2))) if len(comp) else float("nan")
-        data[f"rms_{name}_px"] = sigma
-        if len(comp) == 0:
-            ax.text(0.5, 0.5, "no residuals", ha="center", va="center", transform=ax.transAxes)
-            continue
-        counts, edges, _ = ax.hist(comp, bins=min(60, max(10, len(comp) // 20)), density=True,
-                                   color="tab:blue", alpha=0.7, label="residuals")
-        if sigma > 0:
-            x = np.linspace(edges[0], edges[-1], 200)
-            ax.plot(x, np.exp(-0.5 * (x / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi)), "k-",
-                    lw=1, label=f"N(0, {sigma:.3g}²)")
+        data[f"rms_{name}_px"], hist = _normal_histogram(ax, e[:, k], "residuals")
         ax.set_xlabel(f"{name} residual [px]")
-        ax.set_ylabel("density")
-        ax.legend(fontsize=8)
-        data[f"hist_{name}"] = {"density": counts, "edges": edges}
+        if hist is not None:
+            data[f"hist_{name}"] = hist
     return fig, data
+
+
+def _normal_histogram(ax, values: np.ndarray, label: str) -> tuple[float, dict | None]:
+    """Density histogram of ``values (K,)`` with the normal density of the same RMS drawn over it.
+
+    Returns
+    -------
+    (rms, {"density", "edges"}), or (NaN, None) without values.
+    """
+    ax.set_ylabel("density")
+    if len(values) == 0:
+        ax.text(0.5, 0.5, "no residuals", ha="center", va="center", transform=ax.transAxes)
+        return float("nan"), None
+    sigma = float(np.sqrt(np.mean(values ** 2)))
+    counts, edges, _ = ax.hist(values, bins=min(60, max(10, len(values) // 20)), density=True,
+                               color="tab:blue", alpha=0.7, label=label)
+    if sigma > 0:
+        x = np.linspace(edges[0], edges[-1], 200)
+        ax.plot(x, np.exp(-0.5 * (x / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi)), "k-",
+                lw=1, label=f"N(0, {sigma:.3g}²)")
+    ax.legend(fontsize=8)
+    return sigma, {"density": counts, "edges": edges}
 
 
 def angles_figure(angles_deg: np.ndarray, truth_deg: np.ndarray | None,
@@ -276,16 +286,80 @@ def tracks_figure(obs: Observations, image_size=None) -> tuple[Figure, dict]:
         ax.set_xlabel("u [px]")
     axes[0].set_ylabel("v [px]")
     # zoom onto the tracks (3 % margin), clipped to the image where its size is known
-    uv = np.concatenate([obs.uv_observed, obs.uv_predicted[ok]])
-    if len(uv):
-        pad = 0.03 * max(float(np.max(np.ptp(uv, axis=0))), 1.0)
-        lo, hi = uv.min(0) - pad, uv.max(0) + pad
-        if image_size is not None:
-            lo = np.maximum(lo, -0.5)
-            hi = np.minimum(hi, np.asarray(image_size, float) - 0.5)
-        axes[0].set_xlim(lo[0], hi[0])
-        axes[0].set_ylim(hi[1], lo[1])
+    _zoom_onto(axes[0], np.concatenate([obs.uv_observed, obs.uv_predicted[ok]]), image_size, 0.03)
     for ax in axes:
         ax.set_aspect("equal")
     n_tracks = int(np.unique(obs.point[ok]).size)
     return fig, {"n_tracks": n_tracks, "n_observations_used": int(np.sum(ok))}
+
+
+def _zoom_onto(ax, uv: np.ndarray, image_size=None, margin: float = 0.05) -> None:
+    """Limit ``ax`` to the pixels ``uv (n, 2)`` with a margin, within the image when its size is known
+    (v down, as in the image)."""
+    if len(uv) == 0:
+        return
+    pad = margin * max(float(np.max(np.ptp(uv, axis=0))), 1.0)
+    lo, hi = uv.min(0) - pad, uv.max(0) + pad
+    if image_size is not None:
+        lo = np.maximum(lo, -0.5)
+        hi = np.minimum(hi, np.asarray(image_size, float) - 0.5)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(hi[1], lo[1])
+    ax.set_aspect("equal")
+
+
+def segments_figure(seg: SegmentObservations, frame: int, image_size=None) -> tuple[Figure, dict]:
+    """Observed and reprojected line segments (the paper's figure 12): left, every frame's observed
+    segments; right, one frame's observed (blue) and reprojected (red) segments with each reprojected
+    endpoint joined to its observed endpoint (black; the slide along the line is nearly free, the
+    distance across it is the error)."""
+    fig = new_figure(14, 6)
+    axes = fig.subplots(1, 2)
+    axes[0].add_collection(LineCollection(seg.observed, colors="tab:blue", linewidths=0.6))
+    sel = seg.frame == frame
+    ok = np.all(np.isfinite(seg.predicted), axis=(1, 2)) & sel
+    axes[1].add_collection(LineCollection(seg.observed[sel], colors="tab:blue", linewidths=1.5,
+                                          label="observed"))
+    axes[1].add_collection(LineCollection(seg.predicted[ok], colors="tab:red", linewidths=1.0,
+                                          label="reprojected"))
+    joins = np.stack([seg.observed[ok].reshape(-1, 2), seg.predicted[ok].reshape(-1, 2)], axis=1)
+    axes[1].add_collection(LineCollection(joins, colors="k", linewidths=0.5))
+    rej = seg.rejected[sel]
+    if np.any(rej):
+        e = seg.observed[sel][rej]
+        axes[1].plot(e[:, 0], e[:, 1], "x", color="magenta", ms=7, label="rejected endpoint")
+    _zoom_onto(axes[0], seg.observed.reshape(-1, 2), image_size)
+    _zoom_onto(axes[1], np.concatenate([seg.observed[sel].reshape(-1, 2),
+                                        seg.predicted[ok].reshape(-1, 2)]), image_size)
+    perp = seg.perpendicular_px[sel][seg.used[sel]]
+    rms = float(np.sqrt(np.mean(perp ** 2))) if perp.size else float("nan")
+    axes[0].set_title(f"observed segments, {np.unique(seg.frame).size} frames", fontsize=10)
+    axes[1].set_title(f"frame {frame}: {int(np.sum(sel))} segments, perpendicular RMS {rms:.3g} px",
+                      fontsize=10)
+    axes[1].legend(fontsize=8, loc="upper right")
+    for ax in axes:
+        ax.set_xlabel("u [px]")
+    axes[0].set_ylabel("v [px]")
+    return fig, {"frame": frame, "n_segments": int(np.sum(sel)), "perp_rms_px": rms}
+
+
+def segment_residuals_figure(seg: SegmentObservations, n_frames: int) -> tuple[Figure, dict]:
+    """Perpendicular distances of the reprojected endpoints from their observed lines: RMS per frame
+    (left) and their histogram with the normal density of the same RMS (right)."""
+    used = seg.used
+    d = seg.perpendicular_px[used]
+    rms, count = frame_rms(np.repeat(seg.frame[:, None], 2, axis=1)[used], d ** 2, n_frames)
+    fig = new_figure(10, 3.4)
+    axes = fig.subplots(1, 2)
+    frames = np.arange(n_frames)
+    ok = np.isfinite(rms)
+    axes[0].bar(frames[ok], rms[ok], color="tab:blue", width=0.8)
+    overall, hist = _normal_histogram(axes[1], d, "endpoints")
+    if np.isfinite(overall):
+        axes[0].axhline(overall, color="k", ls="--", lw=0.8, label="all frames")
+        axes[0].legend(fontsize=8)
+    axes[0].set(xlabel="frame", ylabel="RMS perpendicular distance [px]")
+    axes[0].grid(alpha=0.3, axis="y")
+    axes[1].set_xlabel("signed perpendicular distance [px]")
+    return fig, {"frame": frames, "rms_px": rms, "count": count, "overall_rms_px": overall,
+                 "hist": hist}

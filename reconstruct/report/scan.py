@@ -10,10 +10,10 @@ from reconstruct.align import align_similarity
 from reconstruct.report import plots
 from reconstruct.report.calibration import image_size_of
 from reconstruct.report.contract import (angle_sigmas_deg, angles_array, as_points, parse_history,
-                                         parse_observations, require_keys)
+                                         parse_observations, parse_segment_observations, require_keys)
 from reconstruct.report.page import GENERATOR, write_report_dir
 from reconstruct.report.render3d import render_views
-from reconstruct.report.stats import per_frame_rms_px, rms_mismatch_note, rms_px
+from reconstruct.report.stats import image_rms_px, per_frame_rms_px, rms_mismatch_note, rms_px
 from reconstruct.report.table import SCAN_ROWS, parameter_rows
 
 #: keys a scan result must have (the rest of scan.json is shown when present).
@@ -64,7 +64,7 @@ def truth_in_estimate_frame(track: np.ndarray, xyz: np.ndarray, truth_points: np
 
 
 def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_centres_in_obj=None,
-                      truth: dict | None = None) -> Path:
+                      truth: dict | None = None, segment_observations=None) -> Path:
     """Write ``report.html``, ``report.json`` and the PNGs of a scan into ``out_dir``.
 
     Parameters
@@ -77,6 +77,9 @@ def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_c
     segments : (M, 2, 3) reconstructed segment endpoints in the object frame, optional.
     camera_centres_in_obj : (n_frames, 3) camera centre of each frame in the object frame, optional.
     truth : dict with ``points`` (n_true, 3) indexed by track id and optionally ``angles_deg``.
+    segment_observations : mapping of ``frame (M,)``, ``segment (M,)``, ``observed (M, 2, 2)``,
+        ``predicted (M, 2, 2)``, ``rejected (M, 2)``: the observed line segments and their
+        reprojections, optional (``observations`` then holds the point tracks only, possibly none).
 
     Returns
     -------
@@ -91,15 +94,17 @@ def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_c
     track, xyz = parse_scan_points(scan["points"])
     history = parse_history(scan["history"], "scan")
     obs = parse_observations(observations)
+    seg_obs = None if segment_observations is None else parse_segment_observations(segment_observations)
     c = np.asarray(scan.get("c", (0.0, 0.0, 0.0)), float)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
         raise ValueError(f"scan['c'] must be 3 finite numbers, got {scan.get('c')!r}")
     angles_deg = angles_array(scan["angles_deg"], "scan['angles_deg']") if "angles_deg" in scan \
         else None
-    n_frames = int(obs.frame.max()) + 1 if obs.frame.size else 0
+    n_frames = int(max(obs.frame.max(initial=-1),
+                       -1 if seg_obs is None else seg_obs.frame.max(initial=-1))) + 1
     if angles_deg is not None:
         if n_frames > len(angles_deg):
-            raise ValueError(f"observations['frame'] goes up to {n_frames - 1} but scan['angles_deg'] "
+            raise ValueError(f"the observations' frames go up to {n_frames - 1} but scan['angles_deg'] "
                              f"has {len(angles_deg)} frames")
         n_frames = len(angles_deg)
     sigma_angles = angle_sigmas_deg(scan, n_frames) if angles_deg is not None else None
@@ -125,7 +130,7 @@ def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_c
                 raise ValueError(f"truth['angles_deg'] has {truth_angles.size} frames, scan "
                                  f"['angles_deg'] {angles_deg.size}")
 
-    obs_rms = rms_px(obs.residual_px[obs.used])
+    obs_rms = image_rms_px(obs, seg_obs)
     notes = [n for n in [rms_mismatch_note(scan["rms_px"], obs_rms)] if n]
     if truth is not None and "points" in truth and truth_aligned is None:
         notes.append("Fewer than three reconstructed tracks have a true point; truth not drawn."
@@ -137,7 +142,8 @@ def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_c
     report = {"generator": GENERATOR, "kind": "scan", "title": "Turntable scan",
               "status": scan.get("status"), "message": scan.get("message"),
               "usable": scan.get("usable"), "notes": notes,
-              "table": parameter_rows(dict({"n_points": len(xyz), "n_frames": n_frames}, **scan), SCAN_ROWS,
+              "table": parameter_rows(dict({"n_points": len(xyz), "n_frames": n_frames},
+                                           **({} if seg is None else {"n_segments": len(seg)}), **scan), SCAN_ROWS,
                                       truth)}
 
     def build(tmp: Path) -> list:
@@ -164,26 +170,46 @@ def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_c
                             "title": "Camera centres", "caption": f"Top view of {legend}, and the "
                             "camera centre of every frame (red) in the object frame.",
                             "data": {"camera_centres_in_obj": cams}})
-        add(plots.tracks_figure(obs, image_size), "scan_tracks",
-              "Observed and reprojected tracks",
-              "left: the observed tracks; middle: the reprojections of the estimate; right: both, "
-              "each reprojection joined to its observation (cf. figures 7 and 15c–16c).")
+        # a segments-only scan has no point observations: no point figures
+        with_points = seg_obs is None or obs.frame.size > 0
+        if seg_obs is not None:
+            frames, counts = np.unique(seg_obs.frame, return_counts=True)
+            shown = int(frames[np.argmax(counts)]) if frames.size else 0
+            add(plots.segments_figure(seg_obs, shown, image_size), "scan_segments",
+                "Observed and reprojected segments",
+                f"left: the observed segments of every frame; right: frame {shown} (the frame with "
+                "the most segments), observed (blue) and reprojected (red), each reprojected endpoint "
+                "joined to its observed endpoint; only the distance across the observed line counts "
+                "(eq. 14; cf. figure 12).")
+        if with_points:
+            add(plots.tracks_figure(obs, image_size), "scan_tracks",
+                "Observed and reprojected tracks",
+                "left: the observed tracks; middle: the reprojections of the estimate; right: both, "
+                "each reprojection joined to its observation (cf. figures 7 and 15c–16c).")
         add(plots.convergence_figure(history), "scan_convergence",
-              "Error against iteration",
-              "cost, RMS image error (px) and, where the truth is known, the 3D errors against "
-              "iteration (cf. figures 9–14); dashed lines start a robust round or solve.")
-        rms, count = per_frame_rms_px(obs, n_frames)
-        add(plots.per_frame_rms_figure(rms, count, obs_rms), "scan_frame_rms",
-              "RMS residual per frame",
-              f"sqrt(mean |predicted − observed|²) over the observations in use of each frame; "
-              f"dashed: all frames ({obs_rms:.4g} px).")
-        add(plots.residual_histogram_figure(obs), "scan_residual_histogram",
-              "Residual histogram",
-              "u and v components of the residuals in use, with the normal density of the same RMS.")
-        if image_size is not None:
-            add(plots.residual_vectors_figure(obs, image_size),
-                  "scan_residual_vectors", "Residual vectors over the image",
-                  "predicted − observed at each observation, magnified (factor in the title).")
+            "Error against iteration",
+            "cost, RMS image error (px) and, where the truth is known, the 3D errors against "
+            "iteration (cf. figures 9–14); dashed lines start a robust round or solve.")
+        if seg_obs is not None:
+            add(plots.segment_residuals_figure(seg_obs, n_frames), "scan_segment_residuals",
+                "Perpendicular distances of the segments",
+                "distance of each reprojected endpoint from its observed line (the paper's image "
+                "error for lines, section 8.3), over the endpoint observations in use: RMS per "
+                "frame (dashed: all frames) and histogram with the normal density of the same RMS.")
+        if with_points:
+            point_rms = rms_px(obs.residual_px[obs.used])
+            rms, count = per_frame_rms_px(obs, n_frames)
+            add(plots.per_frame_rms_figure(rms, count, point_rms), "scan_frame_rms",
+                "RMS residual per frame",
+                f"sqrt(mean |predicted − observed|²) over the point observations in use of each "
+                f"frame; dashed: all frames ({point_rms:.4g} px).")
+            add(plots.residual_histogram_figure(obs), "scan_residual_histogram",
+                "Residual histogram",
+                "u and v components of the residuals in use, with the normal density of the same RMS.")
+            if image_size is not None:
+                add(plots.residual_vectors_figure(obs, image_size),
+                    "scan_residual_vectors", "Residual vectors over the image",
+                    "predicted − observed at each observation, magnified (factor in the title).")
         if angles_deg is not None:
             add(plots.angles_figure(angles_deg, truth_angles, sigma_angles), "scan_angles",
                   "Turntable angles", "recovered turntable angle per frame" + (

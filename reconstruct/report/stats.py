@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct.report.contract import Observations
+from reconstruct.report.contract import Observations, SegmentObservations
 
 
 def rms_px(residual_px: np.ndarray) -> float:
@@ -34,6 +34,16 @@ def rms_mismatch_note(reported_rms_px, observed_rms_px: float) -> str | None:
             f"given to the report ({observed_rms_px:.4g} px).")
 
 
+def image_rms_px(obs: Observations, segments: SegmentObservations | None = None) -> float:
+    """RMS image error over the observations in use, one term per observation: ``|e|`` for a point,
+    the perpendicular distance from its observed line for a segment endpoint (the along-line slide
+    is nearly free, eq. 14). Without segments this is :func:`rms_px` of the points."""
+    sq = np.sum(obs.residual_px[obs.used] ** 2, axis=1)
+    if segments is not None:
+        sq = np.r_[sq, segments.perpendicular_px[segments.used] ** 2]
+    return float(np.sqrt(np.mean(sq))) if sq.size else float("nan")
+
+
 def per_frame_rms_px(obs: Observations, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     """RMS residual of every frame over the observations in use.
 
@@ -48,10 +58,18 @@ def per_frame_rms_px(obs: Observations, n_frames: int) -> tuple[np.ndarray, np.n
     count : (n_frames,) int, used observations per frame.
     """
     used = obs.used
-    frame = obs.frame[used]
-    sq = np.sum(obs.residual_px[used] ** 2, axis=1)
+    return frame_rms(obs.frame[used], np.sum(obs.residual_px[used] ** 2, axis=1), n_frames)
+
+
+def frame_rms(frame: np.ndarray, squared: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """``sqrt(mean squared)`` per frame: ``frame (K,)`` int indices, ``squared (K,)`` squared errors.
+
+    Returns
+    -------
+    rms : (n_frames,), NaN for a frame without entries; count : (n_frames,) int.
+    """
     count = np.bincount(frame, minlength=n_frames)[:n_frames]
-    total = np.bincount(frame, weights=sq, minlength=n_frames)[:n_frames]
+    total = np.bincount(frame, weights=squared, minlength=n_frames)[:n_frames]
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.where(count > 0, np.sqrt(total / np.maximum(count, 1)), np.nan)
     return rms, count
