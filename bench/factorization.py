@@ -87,17 +87,22 @@ def errors(rec, measured, truth):
                                   measured), acc
 
 
-def run_cell(seed, trials, n_views, n_lines, half_width_px, points_per_px, refine=None):
+def reconstruct(measured, refine=20, shape="pencil"):
+    """The three-view algorithm's better solution, or the n-view factorisation."""
+    if len(measured) == 3:
+        return qk.quan_kanade_three_views(measured, shape=shape)[0]
+    return qk.quan_kanade(measured, refine_iterations=refine, shape=shape)
+
+
+def run_cell(seed, trials, n_views, n_lines, half_width_px, points_per_px, refine=20,
+             shape="pencil"):
     rng = np.random.default_rng(seed)
     res, acc = [], []
     for _ in range(trials):
         cams = affine_cameras(rng, n_views)
         truth = segments_in_cube(rng, cams, n_lines)
         measured = perturb(rng, truth, half_width_px, points_per_px)
-        if n_views == 3:
-            rec = qk.quan_kanade_three_views(measured)[0]
-        else:
-            rec = qk.quan_kanade(measured, refine_iterations=refine)
+        rec = reconstruct(measured, refine, shape)
         r, a = errors(rec, measured, truth)
         res.append(r)
         acc.append(a)
@@ -174,6 +179,48 @@ def run_ow(seed, trials, bas_relief=False):
                   f"{fmt['Z']} | {usable[label]}/{trials} |")
 
 
+def table_iii_cell(seed, trials, n_lines, points_per_px):
+    """Table III's setting, the first ``n_lines`` of 21 segments per scene: mean and median of the
+    paper's residual on those lines, and of the residual over all 21 measured midpoints with the
+    cameras from the first ``n_lines`` (the 21 lines then found from the pencils, eq. 21)."""
+    rng = np.random.default_rng(seed)
+    used, held = [], []
+    for _ in range(trials):
+        cams = affine_cameras(rng, 3)
+        measured = perturb(rng, segments_in_cube(rng, cams, 21), 1.5, points_per_px)
+        rec = reconstruct(measured[:, :n_lines])
+        used.append(rec.residual_px)
+        X, d = qk.lines_from_planes(rec.cameras, qk.image_lines(measured))
+        held.append(qk.average_residual_px(rec.cameras, X, d, measured))
+    return [f(v) for v in (used, held) for f in (np.mean, np.median)]
+
+
+def run_table_iii(seed, trials):
+    print(f"\nTable III (noise +-1.5 px), 3 views, {trials} scenes of 21 segments per row, the "
+          "first n used; residual on the n lines (the paper's measure) and on all 21 lines with "
+          "the cameras of the n\n")
+    print("| lines | paper | points = length: n lines, mean | median | points = length / 4: n "
+          "lines, mean | median | all 21 lines, mean | median |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for n, paper in PAPER_TABLE_III.items():
+        full = table_iii_cell(seed, trials, n, 1.0)[:2]
+        quarter = table_iii_cell(seed, trials, n, 0.25)
+        print(f"| {n} | {paper} | " + " | ".join(f"{v:.3f}" for v in full + quarter) + " |")
+
+
+def run_shapes(seed, trials):
+    print(f"\nThe 3D lines by eq. (21) (pencil) and eq. (22) (minimal), 21 lines, {trials} scenes "
+          "per row, the same scenes for both: mean residual / mean noise-free-midpoint distance\n")
+    print("| views | points per px | noise | eq. (21) residual | eq. (22) residual | eq. (21) "
+          "noise-free | eq. (22) noise-free |\n| --- | --- | --- | --- | --- | --- | --- |")
+    for n_views in (3, 8):
+        for rate in (1.0, 0.25):
+            for a in (0.5, 2.5, 5.5):
+                cells = [run_cell(seed, trials, n_views, 21, a, rate, 20, s) for s in qk.SHAPES]
+                print(f"| {n_views} | {rate:g} | +-{a} | {cells[0][0]:.3f} | {cells[1][0]:.3f} | "
+                      f"{cells[0][2]:.3f} | {cells[1][2]:.3f} |")
+
+
 def run_qk(args):
     header = ("| {} | paper | ours: mean residual | ours: median | ours: noise-free midpoints |\n"
               "| --- | --- | --- | --- | --- |")
@@ -184,11 +231,8 @@ def run_qk(args):
         for a, paper in table.items():
             m, med, acc = run_cell(args.seed, args.trials, 3, 21, a, rate)
             print(f"| +-{a} | {paper} | {m:.3f} | {med:.3f} | {acc:.3f} |")
-    print(f"\nTable III (noise +-1.5 px, points = length), 3 views, {args.trials} scenes per row\n")
-    print(header.format("lines"))
-    for n, paper in PAPER_TABLE_III.items():
-        m, med, acc = run_cell(args.seed, args.trials, 3, n, 1.5, 1.0)
-        print(f"| {n} | {paper} | {m:.3f} | {med:.3f} | {acc:.3f} |")
+    run_table_iii(args.seed, args.trials)
+    run_shapes(args.seed, args.trials)
     print(f"\nBeyond the paper: n-view factorisation, 21 lines, +-1.5 px, points = length / 4, "
           f"{args.trials} scenes per row\n")
     print("| views | refine iterations | mean residual | median | noise-free midpoints |\n"

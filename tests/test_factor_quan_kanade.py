@@ -352,8 +352,8 @@ def test_minimal_representation_is_exact_without_noise(n_views):
 def test_minimal_representation_has_the_noise_behaviour_of_the_pencil():
     # both use the same cameras; eq. (21) takes each line's direction from the plane normals, which
     # carry the same information as the image directions eq. (22) takes it from, so the two differ
-    # by little: measured on the tables' setting (bench/factorization.py --part qk-shape) within
-    # 1 % at 3 views and 2-5 % (eq. 22 better) at 8 views
+    # by little: measured on the tables' setting (bench/factorization.py --part qk, 3 and 8 views,
+    # +-0.5 to +-5.5 px) within 0.5 % in every cell
     seg, _, _, _ = line_scene(14, n_views=8)
     mid_true = seg.mean(axis=2)
     rng = np.random.default_rng(14)
@@ -366,7 +366,7 @@ def test_minimal_representation_has_the_noise_behaviour_of_the_pencil():
             acc[shape].append(np.mean(np.abs(np.sum(proj[..., :2] * mid_true, -1) + proj[..., 2])))
     ratio = np.mean(acc["minimal"]) / np.mean(acc["pencil"])
     # same draws for both: the ratio scatters far less than either error (1.0000 measured here);
-    # 10 % is twice the largest difference measured on the tables' setting
+    # 10 % leaves room for other scenes, and still catches a wrong representation or coordinate
     assert 0.9 < ratio < 1.1, ratio
 
 
