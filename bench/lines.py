@@ -28,8 +28,9 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, detect_sequence,  # noqa: E402
-                               label_with_truth, match_segments, reconstruct_segments,
-                               segment_problem_inputs, segments_from_point_pairs)
+                               label_with_truth, match_segments, point_to_line_3d,
+                               reconstruct_segments, segment_problem_inputs,
+                               segments_from_point_pairs)
 from reconstruct.projective import reconstruct_projective  # noqa: E402
 from reconstruct.sfm import Camera  # noqa: E402
 from reconstruct.tracks import Segments, Tracks  # noqa: E402
@@ -191,7 +192,21 @@ def fig_projective(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4)):
     fig.savefig(OUT / "lines_projective_vs_euclidean.png", dpi=110)
 
 
-def images_to_segments():
+def endpoint_line_errors(res, truth_ends, labels):
+    """3D distances ``(2k,)`` of the recovered endpoints of the labelled tracks to their true lines
+    after the best similarity (:func:`align_to_lines`), and the alignment."""
+    inp = res.inputs
+    known = np.array([int(s) in labels for s in inp.segment_ids])
+    tl = truth_ends[[labels[int(s)] for s in inp.segment_ids[known]]]
+    al = align_to_lines(res.segments_xyz()[known], tl)
+    off = np.linalg.norm(point_to_line_3d(al.aligned_ends.reshape(-1, 3), np.repeat(tl, 2, axis=0)), axis=1)
+    return off, al
+
+
+def images_to_segments(noise_seeds=range(1, 6)):
+    """Rendered cube -> LSD + ridge refit -> matching -> 3D; then the same (frame, edge)
+    observations made from the exact projected edges with Gaussian noise of the detections' RMS
+    offset from the true lines, for comparison."""
     sim = simulate("lines", "szeliski93-cube-lines", seed=1)
     truth = sim.truth
     per = detect_sequence(sim.images, ridge=True)
@@ -200,14 +215,10 @@ def images_to_segments():
     true_px = c.reshape(len(c), -1, 2, 2)
     labels = label_with_truth(segs, true_px)
     inp = segment_problem_inputs(segs, sigma_px=0.5)
-    res = reconstruct_segments(inp, camera_of(truth), LineSfmOptions("turntable", reject_sigma=3.0))
+    cam = camera_of(truth)
+    res = reconstruct_segments(inp, cam, LineSfmOptions("turntable", reject_sigma=3.0))
     ends = np.asarray(truth["points"])[np.asarray(truth["segments"])]
-    known = np.array([int(s) in labels for s in inp.segment_ids])
-    est = res.segments_xyz()[known]
-    tl = ends[[labels[int(s)] for s in inp.segment_ids[known]]]
-    err = align_to_lines(est, tl)
-    from reconstruct.lines import point_to_line_3d
-    off = np.linalg.norm(point_to_line_3d(err.aligned_ends.reshape(-1, 3), np.repeat(tl, 2, axis=0)), axis=1)
+    off, err = endpoint_line_errors(res, ends, labels)
     # image accuracy of the detections against the true projected lines
     perp = []
     for k in range(len(segs)):
@@ -217,17 +228,34 @@ def images_to_segments():
             d = (t[1] - t[0]) / np.linalg.norm(t[1] - t[0])
             n = np.array([-d[1], d[0]])
             perp += [n @ (segs.uv1[k] - t[0]), n @ (segs.uv2[k] - t[0])]
+    sigma = float(np.sqrt(np.mean(np.square(perp))))
     print(f"images: {[len(p) for p in per]} merged segments per frame, {np.unique(segs.segment).size} tracks "
           f"kept, {len(labels)} follow a true segment ({len(set(labels.values()))} of 15 covered); "
-          f"detected endpoints off the true lines: RMS {np.sqrt(np.mean(np.square(perp))):.3f} px; "
+          f"detected endpoints off the true lines: RMS {sigma:.3f} px, max {np.max(np.abs(perp)):.3f} px; "
           f"reconstruction {res.status}, {res.iterations} it, {int(res.rejected.sum())} rejected, "
           f"perp {res.perpendicular_rms_px():.3f} px, 3D to true lines RMS {err.rms_lines:.3f}, median "
           f"{np.median(off):.3f}, max {off.max():.3f} (cube side 100)", flush=True)
+    # the same observations from the exact projected edges, Gaussian noise of the detections' RMS
+    keep = np.array([int(s) in labels for s in segs.segment])
+    f, sid = segs.frame[keep], segs.segment[keep]
+    exact = true_px[f, [labels[int(s)] for s in sid]]
+    lab = {int(s): labels[int(s)] for s in sid}
+    stats = []
+    for seed in noise_seeds:
+        noisy = exact + np.random.default_rng(seed).normal(0, sigma, exact.shape)
+        r = reconstruct_segments(segment_problem_inputs(Segments(f, sid, noisy[:, 0], noisy[:, 1]), sigma_px=0.5),
+                                 cam, LineSfmOptions("turntable", reject_sigma=3.0))
+        o, a = endpoint_line_errors(r, ends, lab)
+        stats.append((np.median(o), a.rms_lines))
+    stats = np.array(stats)
+    print(f"exact segment tracks, same observations, sigma {sigma:.3f} px, noise seeds "
+          f"{list(noise_seeds)}: median {np.round(stats[:, 0], 3).tolist()}, RMS "
+          f"{np.round(stats[:, 1], 3).tolist()}", flush=True)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     axes[0].imshow(sim.images[0], cmap="gray")
     for s in per[0]:
         axes[0].plot(s[[0, 2]], s[[1, 3]], "r-", lw=1)
-    axes[0].set(title="frame 0: merged LSD segments", xlim=(180, 460), ylim=(380, 150))
+    axes[0].set(title="frame 0: refined segments (ambiguous ones dropped)", xlim=(180, 460), ylim=(380, 150))
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     axes[1].remove()
     for a, b in err.aligned_ends:

@@ -660,19 +660,70 @@ def merge_collinear(segs: np.ndarray, angle_deg: float = 3.0, offset_px: float =
     return np.array([_fit_group(np.vstack([a[roots == r], b[roots == r]])) for r in np.unique(roots)]).reshape(-1, 4)
 
 
-def refine_on_ridge(image: np.ndarray, seg: np.ndarray, half_width_px: float = 4.0,
-                    n_samples: int = 24) -> np.ndarray | None:
-    """Least-squares refit of a segment ``(4,)`` on a bright ridge (a thin wire).
+#: sampling step (pixels) of the profiles across a segment in :func:`ridge_samples`.
+RIDGE_STEP_PX = 0.25
+#: a ridge sample wider (at half its height) than this times the image's median ridge width is two
+#: wires blurred into one (edges that nearly coincide in the image): its peak lies between them.
+#: Two 2 px wires (blur 0.7 px) offset by 0.6 px widen the peak by ~25 %; their common peak is
+#: then 0.3 px off either wire.
+MAX_WIDTH_RATIO = 1.25
 
-    Across the segment at ``n_samples`` places in its middle 80 % (junctions at the ends bend the
-    detector's lines), the background-subtracted intensity profile over ``±half_width_px`` gives a
-    centroid; the total-least-squares line through the centroids replaces the segment's line and
-    the old endpoints are projected onto it. Sampling is bilinear in the pixel convention of
+
+def _ridge_peaks(prof: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge in each profile ``(n, k)`` sampled at ``offsets (k,)``: the local maximum nearest
+    offset 0 that rises above the profile's minimum by at least half its range.
+
+    Returns
+    -------
+    centre : (n,) its sub-sample offset (the parabola through it and its two neighbours), NaN
+        without a ridge.
+    width : (n,) its full width at half its height above the profile minimum, in the units of
+        ``offsets`` (NaN without a ridge, or where the half height is not crossed on both sides).
+    """
+    lo = prof.min(axis=1, keepdims=True)
+    tall = prof - lo >= 0.5 * (prof.max(axis=1, keepdims=True) - lo)
+    inner = prof[:, 1:-1]
+    peak = np.zeros(prof.shape, bool)
+    peak[:, 1:-1] = (inner >= prof[:, :-2]) & (inner > prof[:, 2:]) & tall[:, 1:-1]
+    dist = np.where(peak, np.abs(offsets)[None], np.inf)
+    i = np.argmin(dist, axis=1)
+    rows = np.arange(len(prof))
+    found = np.isfinite(dist[rows, i])
+    i = np.clip(i, 1, len(offsets) - 2)
+    y0, y1, y2 = prof[rows, i - 1], prof[rows, i], prof[rows, i + 1]
+    curv = y0 - 2 * y1 + y2
+    step = offsets[1] - offsets[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shift = np.where(curv < 0, 0.5 * (y0 - y2) / curv, 0.0)
+    centre = np.where(found, offsets[i] + shift * step, np.nan)
+    width = np.full(len(prof), np.nan)
+    for r in np.flatnonzero(found):
+        half = 0.5 * (y1[r] + lo[r, 0])
+        below = np.flatnonzero(prof[r] < half)
+        left, right = below[below < i[r]], below[below > i[r]]
+        if left.size and right.size:
+            l, h = left[-1], right[0]
+            # linear crossings of the half height on either side
+            x_l = offsets[l] + step * (half - prof[r, l]) / (prof[r, l + 1] - prof[r, l])
+            x_h = offsets[h] - step * (half - prof[r, h]) / (prof[r, h - 1] - prof[r, h])
+            width[r] = x_h - x_l
+    return centre, width
+
+
+def ridge_samples(image: np.ndarray, seg: np.ndarray, half_width_px: float = 4.0,
+                  n_samples: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge positions across a segment ``(4,)`` on a bright ridge (a thin wire).
+
+    At ``n_samples`` places in the segment's middle 80 % (junctions at the ends bend the
+    detector's lines), the intensity profile over ``±half_width_px`` gives the peak nearest the
+    segment (:func:`_ridge_peaks`), so that a second wire a few pixels away neither pulls the
+    estimate nor mixes into it. Sampling is bilinear in the pixel convention of
     docs/conventions.md (pixel ``(row, col)`` centred at ``(v, u) = (row, col)``).
 
     Returns
     -------
-    (4,) refined segment, or None when fewer than half the profiles have a ridge.
+    points : (n_samples, 2) ridge positions in pixels (NaN where a profile has no ridge).
+    width : (n_samples,) full width at half height of each ridge sample, pixels (NaN if unknown).
     """
     from scipy.ndimage import map_coordinates
 
@@ -680,22 +731,58 @@ def refine_on_ridge(image: np.ndarray, seg: np.ndarray, half_width_px: float = 4
     d = (b - a) / np.linalg.norm(b - a)
     n = np.array([-d[1], d[0]])
     t = 0.1 + 0.8 * (np.arange(n_samples) + 0.5) / n_samples
-    offsets = np.linspace(-half_width_px, half_width_px, int(4 * half_width_px) + 1)
+    offsets = np.arange(-half_width_px, half_width_px + RIDGE_STEP_PX / 2, RIDGE_STEP_PX)
     pts = a + t[:, None, None] * (b - a) + offsets[None, :, None] * n          # (n_samples, k, 2)
     prof = map_coordinates(image.astype(float), [pts[..., 1].ravel(), pts[..., 0].ravel()],
                            order=1, mode="nearest").reshape(pts.shape[:2])
-    w = prof - prof.min(axis=1, keepdims=True)
-    total = w.sum(axis=1)
-    # a ridge stands out of its profile: the peak must exceed the mean by a third of the range
-    good = (total > 0) & (w.max(axis=1) > 1.5 * total / len(offsets))
-    if good.sum() < n_samples // 2:
-        return None
-    centre = (w[good] * offsets).sum(axis=1) / total[good]
-    c_pts = a + t[good, None] * (b - a) + centre[:, None] * n
-    m = c_pts.mean(0)
-    _, _, Vt = np.linalg.svd(c_pts - m)
-    d2 = Vt[0] if Vt[0] @ d > 0 else -Vt[0]
+    centre, width = _ridge_peaks(prof, offsets)
+    return a + t[:, None] * (b - a) + centre[:, None] * n, width
+
+
+def fit_ridge(seg: np.ndarray, points: np.ndarray, min_samples: int) -> np.ndarray | None:
+    """The segment ``(4,)`` moved onto the total-least-squares line through ridge ``points (k, 2)``
+    (NaN rows ignored), refitted without the points more than ``max(0.5 px, 3 robust sigma)`` off
+    it (where the nearest peak jumped to another wire); the old endpoints are projected onto it.
+    None with fewer than ``min_samples`` points left."""
+    a, b = seg[:2], seg[2:]
+    c_pts = points[np.all(np.isfinite(points), axis=1)]
+    for _ in range(2):
+        if len(c_pts) < max(min_samples, 2):
+            return None
+        m = c_pts.mean(0)
+        _, _, Vt = np.linalg.svd(c_pts - m)
+        r = (c_pts - m) @ Vt[1]
+        c_pts = c_pts[np.abs(r) <= max(0.5, 3 * 1.4826 * np.median(np.abs(r)))]
+    d2 = Vt[0] if Vt[0] @ (b - a) > 0 else -Vt[0]
     return np.r_[m + ((a - m) @ d2) * d2, m + ((b - m) @ d2) * d2]
+
+
+def refine_on_ridge(image: np.ndarray, segs: np.ndarray, n_samples: int = 24,
+                    max_width_ratio: float = MAX_WIDTH_RATIO) -> np.ndarray:
+    """Least-squares refit of segments ``(n, 4)`` on their bright ridges (thin wires).
+
+    Each segment's ridge samples (:func:`ridge_samples`) wider than ``max_width_ratio`` times the
+    median width over all segments of the image (most wires stand alone) are dropped: there two
+    wires nearly coincide and the peak lies between them. The rest give the segment's line
+    (:func:`fit_ridge`); a segment left with fewer than a third of its samples is dropped.
+
+    Returns
+    -------
+    (m, 4) refined segments, m <= n.
+    """
+    samples = [ridge_samples(image, s, n_samples=n_samples) for s in segs]
+    widths = np.concatenate([w for _, w in samples]) if samples else np.zeros(0)
+    if not np.any(np.isfinite(widths)):
+        return np.zeros((0, 4))
+    w_max = max_width_ratio * np.nanmedian(widths)
+    out = []
+    for s, (pts, w) in zip(segs, samples):
+        with np.errstate(invalid="ignore"):
+            pts = np.where((w <= w_max)[:, None], pts, np.nan)
+        fit = fit_ridge(s, pts, n_samples // 3)
+        if fit is not None:
+            out.append(fit)
+    return np.array(out).reshape(-1, 4)
 
 
 def detect_segments(image: np.ndarray, min_length_px: float = MIN_LENGTH_PX,
@@ -723,8 +810,7 @@ def detect_segments(image: np.ndarray, min_length_px: float = MIN_LENGTH_PX,
     segs = merge_collinear(found.reshape(-1, 4).astype(float))
     segs = segs[np.linalg.norm(segs[:, 2:] - segs[:, :2], axis=1) >= min_length_px]
     if ridge:
-        refined = [refine_on_ridge(image, s) for s in segs]
-        segs = np.array([r for r in refined if r is not None]).reshape(-1, 4)
+        segs = refine_on_ridge(image, segs)
     return segs
 
 
@@ -849,12 +935,13 @@ def match_segments(per_frame: list, max_shift_px: float = 15.0, max_angle_deg: f
     return Segments(arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2:4], arr[:, 4:6])
 
 
-def label_with_truth(segments: Segments, true_ends_px: np.ndarray, frame: int | None = None,
-                     max_offset_px: float = 3.0) -> dict:
+def label_with_truth(segments: Segments, true_ends_px: np.ndarray, max_offset_px: float = 3.0) -> dict:
     """Which true segment each detected segment id follows, for error measures: the true segment
-    whose projected line (``true_ends_px (F, m, 2, 2)``) is nearest to the detection's endpoints
-    (mean perpendicular distance, below ``max_offset_px``) and whose extent holds the detection's
-    midpoint, in the detection's first frame (or ``frame``).
+    whose projected lines (``true_ends_px (F, m, 2, 2)``) are nearest to the detection's endpoints
+    over all the frames of its track (mean perpendicular distance, below ``max_offset_px``), among
+    those whose extent holds the detection's midpoint in every frame. All frames, not the first:
+    edges that coincide in one frame's image part in the next, and a track that starts on the
+    common line follows one of them.
 
     Returns
     -------
@@ -862,19 +949,21 @@ def label_with_truth(segments: Segments, true_ends_px: np.ndarray, frame: int | 
     """
     out = {}
     for sid in np.unique(segments.segment):
-        k = np.flatnonzero(segments.segment == sid)[0]
-        j = int(segments.frame[k]) if frame is None else frame
-        ends = np.stack([segments.uv1[k], segments.uv2[k]])
-        t = true_ends_px[j]
-        d = t[:, 1] - t[:, 0]
-        d /= np.linalg.norm(d, axis=1)[:, None]
-        n = np.stack([-d[:, 1], d[:, 0]], axis=1)
-        dist = np.abs(np.einsum("mk,emk->me", n, ends[:, None] - t[None, :, 0])).mean(1)
+        rows = np.flatnonzero(segments.segment == sid)
+        ends = np.stack([segments.uv1[rows], segments.uv2[rows]], axis=1)          # (k, 2, 2)
+        t = true_ends_px[segments.frame[rows]]                                      # (k, m, 2, 2)
+        d = t[:, :, 1] - t[:, :, 0]
+        length = np.linalg.norm(d, axis=2)
+        d = d / length[..., None]
+        n = np.stack([-d[..., 1], d[..., 0]], axis=2)
+        off = ends[:, None] - t[:, :, :1]                                           # (k, m, 2, 2)
+        dist = np.abs(np.einsum("kmc,kmec->kme", n, off)).mean(axis=2)
         # the detection's midpoint must fall within the true segment's extent
-        along = np.einsum("mk,mk->m", ends.mean(0) - t[:, 0], d)
-        dist[(along < 0) | (along > np.linalg.norm(t[:, 1] - t[:, 0], axis=1))] = np.inf
-        best = int(np.argmin(dist))
-        if dist[best] < max_offset_px:
+        along = np.einsum("kmc,kmc->km", ends.mean(1)[:, None] - t[:, :, 0], d)
+        dist[(along < 0) | (along > length)] = np.inf
+        mean = dist.mean(axis=0)
+        best = int(np.argmin(mean))
+        if mean[best] < max_offset_px:
             out[int(sid)] = best
     return out
 

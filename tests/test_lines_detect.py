@@ -101,3 +101,44 @@ def test_rendered_cube_to_tracks():
     assert len(set(labels.values())) >= 11
     with pytest.raises(ValueError, match="at least 3"):
         detect_sequence(sim.images[:2])
+
+
+def test_nearly_coincident_wires_neither_pull_nor_mix():
+    # two wires from one vertex, 10 px apart at the far end (where cube edges nearly coincide in
+    # the image), and a lone wire: every refined segment lies on one true wire
+    wires = [((20.3, 100.2), (220.6, 100.9)), ((20.3, 100.2), (220.1, 110.7)),
+             ((120.4, 20.5), (125.8, 80.3))]
+    found = detect_segments(wire_image(wires, size=(160, 240)), ridge=True)
+    assert len(found) >= 2
+    for seg in found:
+        off = min(np.max(np.abs(perpendicular(seg, np.array(a), b))) for a, b in wires)
+        # measured 0.03-0.28 px (the worst is the end extrapolated to the shared vertex); the
+        # centroid refit this replaced gave 1.3 and 1.5 px on the two converging wires
+        assert off < 0.4, (seg, off)
+
+
+def test_rendered_cube_images_to_3d_segments():
+    """The rendered cube preset, 8 frames: images -> LSD + ridge refit -> matching -> 3D."""
+    from reconstruct.lines import (LineSfmOptions, align_to_lines, point_to_line_3d,
+                                   reconstruct_segments, segment_problem_inputs)
+    from reconstruct.sfm import Camera
+    sim = simulate("lines", "szeliski93-cube-lines", seed=1)
+    t = sim.truth
+    segs = match_segments(detect_sequence(sim.images, ridge=True))
+    c = np.array(t["centres_px"], float)
+    labels = label_with_truth(segs, c.reshape(len(c), -1, 2, 2))
+    # every kept track follows one true edge over all its frames (measured 12 of 12, 12 edges)
+    assert len(labels) == np.unique(segs.segment).size and len(set(labels.values())) >= 11
+    inp = segment_problem_inputs(segs, sigma_px=0.5)
+    K = t["K"]
+    cam = Camera(K[0][0], (K[0][2], K[1][2]), tuple(t["q_cam_table"]), tuple(t["t"]))
+    res = reconstruct_segments(inp, cam, LineSfmOptions("turntable", reject_sigma=3.0))
+    assert res.usable
+    ends = np.asarray(t["points"])[np.asarray(t["segments"])]
+    true_lines = ends[[labels[int(s)] for s in inp.segment_ids]]
+    al = align_to_lines(res.segments_xyz(), true_lines)
+    off = np.linalg.norm(point_to_line_3d(al.aligned_ends.reshape(-1, 3), np.repeat(true_lines, 2, 0)), axis=1)
+    # cube side 100. Measured median 0.46, RMS 0.98; the same observations made from the exact
+    # edges with Gaussian noise of the detections' 0.12 px give median 0.55-1.57, RMS 1.2-2.5
+    # (bench/lines.py images, 5 noise seeds). Before the ridge peaks: median 11.9, RMS 30.8.
+    assert np.median(off) < 1.5 and al.rms_lines < 3.0
