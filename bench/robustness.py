@@ -51,11 +51,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate  # noqa: E402
+from calib.grid import track_grid  # noqa: E402
 from calib.target import DotGrid  # noqa: E402
 from reconstruct.align import align_similarity  # noqa: E402
 from reconstruct.model import dense_jacobian  # noqa: E402
 from reconstruct.problem import Params  # noqa: E402
-from reconstruct.rotations import quat_from_rotvec  # noqa: E402
+from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, rotation_angle_deg, rz  # noqa: E402
 from reconstruct.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
 from reconstruct.tracks import Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
@@ -154,17 +155,19 @@ def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: b
                     image_size=(WIDTH, HEIGHT), source="truth")
     options = SfmOptions(mode=mode, sigma_px=max(scene["noise_px"], 0.05),
                          reject_sigma=3.0 if reject else None)
-    res = reconstruct(tracks, camera, options)
+    res = reconstruct(tracks, camera, options, truth_points=np.asarray(T["points"], float))
+    reflections = [s["reflection"] for s in res.stages if s.get("reflection")]
     out = {"status": res.status, "message": res.message[:200], "usable": res.usable,
            "depth_reversals": int(res.depth_reversals), "angle_start": res.angle_start,
            "observations": len(tracks),
-           "outlier_rows": int(sim.outlier.sum())}
-    if not res.usable:
+           "outlier_rows": int(sim.outlier.sum()), "reflections": reflections}
+    if res.model is None:
         return out
     truth_points = np.asarray(T["points"], float)[res.track_ids]
     err = align_similarity(res.points_xyz, truth_points).rms
     mirrored = align_similarity(res.points_xyz, truth_points, allow_reflection=True).rms
     clean = ~np.isin(np.arange(len(tracks)), np.flatnonzero(sim.outlier))
+    out.update(point_sigma=res.point_sigma, size=res.size)
     out.update(err3d=err, err3d_mirror=mirrored, rms_px=res.rms_px, rejected=int(res.rejected.sum()),
                n_points=int(res.model.n_points),
                predicted=predicted_rms(res, T, scene["noise_px"]) if outliers == 0 else None,
@@ -173,15 +176,25 @@ def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: b
 
 
 def grid_observations(truth: dict, noise_px: float, dropout: float, rng: np.random.Generator,
-                      swaps: float = 0.0, spurious: float = 0.0) -> tuple[GridObservations, np.ndarray]:
-    """Dot centroids plus noise; ``dropout`` of the dots missing; ``swaps`` of the dots exchanged
-    with a neighbour's label (pairs), ``spurious`` of them replaced by a blob elsewhere in the image.
-    Returns the observations and the ``(frames, dots)`` mask of the corrupted ones."""
+                      swaps: float = 0.0, spurious: float = 0.0, blobs: float = 0.0,
+                      motion: str = "turntable") -> tuple[GridObservations, np.ndarray]:
+    """Dot centroids plus noise; ``dropout`` of the dots missing; then, on the labelled dots,
+    ``swaps`` of them exchanged with a neighbour's label (pairs) and ``spurious`` of them moved to
+    a point anywhere in the image (the solver's defence alone).
+
+    With ``blobs`` the detections are labelled, as from images: per frame the seen dots' centroids,
+    ``blobs`` of them replaced by a blob anywhere in the image, shuffled and labelled by
+    :func:`calib.grid.track_grid` (``motion`` "turntable" checks each frame against the last good
+    one). Returns the observations and the ``(frames, dots)`` mask of the labels that are not their
+    dot (corrupted labels, or blobs taken for a dot)."""
     uv = np.array([[p if p is not None else [np.nan, np.nan] for p in fr] for fr in truth["centroids_px"]], float)
     uv = uv + rng.normal(0.0, noise_px, uv.shape)
     uv[rng.random(uv.shape[:2]) < dropout] = np.nan
     bad = np.zeros(uv.shape[:2], bool)
     seen = np.argwhere(np.isfinite(uv[..., 0]))
+    status = ["found"] * len(uv)
+    if blobs > 0:
+        uv, status, bad = labelled_detections(uv, seen, blobs, rng, motion)
     n_swap = int(round(swaps * len(seen) / 2))
     for j, i in seen[rng.permutation(len(seen))[:n_swap]]:
         k = i + 1 if (i + 1) % TARGET.cols and np.isfinite(uv[j, min(i + 1, TARGET.n_dots - 1), 0]) else i - 1
@@ -193,29 +206,76 @@ def grid_observations(truth: dict, noise_px: float, dropout: float, rng: np.rand
     for j, i in clean[rng.permutation(len(clean))[:n_spur]]:
         uv[j, i] = rng.uniform([0, 0], [WIDTH - 1, HEIGHT - 1])
         bad[j, i] = True
-    return GridObservations(TARGET, (WIDTH, HEIGHT), uv, ["found"] * len(uv)), bad
+    return GridObservations(TARGET, (WIDTH, HEIGHT), uv, status), bad
+
+
+def labelled_detections(uv: np.ndarray, seen: np.ndarray, blobs: float, rng: np.random.Generator,
+                        motion: str):
+    """``(uv, status, bad)``: the dots ``uv (frames, dots, 2)`` (NaN: not seen) with ``blobs`` of
+    the ``seen`` ones replaced by a blob anywhere in the image, as shuffled detections labelled by
+    :func:`calib.grid.track_grid`; ``bad`` marks the labels more than 1 px from their own dot."""
+    detections = uv.copy()
+    for j, i in seen[rng.permutation(len(seen))[:int(round(blobs * len(seen)))]]:
+        detections[j, i] = rng.uniform([0, 0], [WIDTH - 1, HEIGHT - 1])
+    centres = [rng.permutation(d[np.isfinite(d[:, 0])]) for d in detections]
+    labels = track_grid(centres, TARGET, turntable=motion == "turntable")
+    out = np.full_like(uv, np.nan)
+    for j, lab in enumerate(labels):
+        if lab.found:
+            out[j] = lab.uv
+    # the grid's symmetric labellings (quarter turns of the 7x7 grid) are equally right and give
+    # the same f, tilt and distance; the truth is compared in the one the first good frame chose
+    first = next((j for j, lab in enumerate(labels) if lab.found), None)
+    if first is not None:
+        out = out[:, symmetry_of(out[first], uv[first])]
+    bad = np.isfinite(out[..., 0]) & ~(np.linalg.norm(out - uv, axis=2) <= 1.0)
+    return out, [lab.status for lab in labels], bad
+
+
+def symmetry_of(labelled_uv: np.ndarray, true_uv: np.ndarray) -> np.ndarray:
+    """The permutation of the grid's dots (one of its rotations) that best maps ``labelled_uv``
+    onto ``true_uv``, both ``(rows*cols, 2)`` with NaN where missing."""
+    idx = np.arange(TARGET.n_dots).reshape(TARGET.rows, TARGET.cols)
+    perms = [np.rot90(idx, k).ravel() for k in ((0, 1, 2, 3) if TARGET.rows == TARGET.cols else (0, 2))]
+    return min(perms, key=lambda perm: np.nanmedian(np.linalg.norm(labelled_uv[perm] - true_uv, axis=1)))
 
 
 def run_calibration(scene: dict, seed: int, swaps: float = 0.0, spurious: float = 0.0,
-                    reject: bool = True) -> dict:
+                    blobs: float = 0.0, reject: bool = True, loss: str = "none") -> dict:
+    """One calibration of ``scene`` (see :func:`grid_observations` for the corruptions); ``loss``
+    is :class:`calib.calibrate.CalibrationOptions`' robust loss."""
     sim = simulate("grid", "szeliski93-calib", tracks_only=True, seed=seed, **rig_overrides(scene))
     T = sim.truth
     obs, bad = grid_observations(T, scene["noise_px"], scene["dropout"], np.random.default_rng(seed),
-                                 swaps, spurious)
-    res = calibrate(obs, CalibrationOptions(reject_sigma=3.0 if reject else None))
+                                 swaps, spurious, blobs)
+    res = calibrate(obs, CalibrationOptions(reject_sigma=3.0 if reject else None, loss=loss))
     out = {"status": res.status, "message": res.message[:200], "usable": res.usable,
-           "corrupted": int(bad.sum())}
+           "corrupted": int(bad.sum()), "frames_labelled": int(len(obs.frames_found()))}
     if not res.usable:
         return out
     js = res.to_json()
     f_true, d_true = T["K"][0][0], T["distance"]
-    errors = {"f_px": js["f_px"] - f_true, "tilt_deg": js["tilt_deg"] - T["tilt_deg"],
+    errors = {"f_px": js["f_px"] - f_true,
+              "tilt_deg": js["tilt_deg"] - tilt_in_gauge_deg(T["R_cam_table"], js["R_cam_table"]),
               "distance": js["distance"] - d_true}
     floors = {"f_px": FLOOR_REL * f_true, "tilt_deg": FLOOR_TILT_DEG, "distance": FLOOR_REL * d_true}
     sig = {k: float(js["sigma"][k]) for k in errors}
     out.update(errors=errors, sigma=sig, floors=floors, rms_px=js["rms_px"], rejected=int(js["rejected"]),
                z={k: abs(errors[k]) / max(sig[k], 1e-300) for k in errors})
     return out
+
+
+def tilt_in_gauge_deg(R_cam_table_true, R_cam_table_est) -> float:
+    """The true ``tilt_deg`` in the estimate's angle gauge.
+
+    ``tilt_deg`` is the rotation angle of ``R_cam_table``, whose table axes turn with the angle
+    origin: the calibration puts ``theta = 0`` at its first used frame and the grid's ``x`` where
+    the labelling put it, the simulator at frame 0 and its own ``x``. The truth ``R Rz(phi)`` with
+    the ``phi`` nearest the estimate (both ``(3, 3)``) is the same camera in the estimate's gauge."""
+    R_true, R_est = np.asarray(R_cam_table_true, float), np.asarray(R_cam_table_est, float)
+    M = R_true.T @ R_est
+    phi = np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+    return float(rotation_angle_deg(quat_from_matrix(R_true @ rz(phi))))
 
 
 def classify(scene: dict, out: dict) -> str:

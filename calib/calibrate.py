@@ -32,15 +32,17 @@ docs/conventions.md and match the simulator's truth.json.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from calib.detect import apply_homography, detect_dots, perspective_bias_px
-from calib.grid import GridLabels, GridTracker, associate, fit_homography, label_grid
+from calib.grid import (GridLabels, GridTracker, associate, fit_homography, label_grid,
+                        local_spacing_px, off_homography)
 from calib.target import DotGrid
 from reconstruct.engine import Result, SolveOptions, solve
+from reconstruct.engine.loss import LOSSES
 from reconstruct.model import TurntableModel, recommended_masks
 from reconstruct.problem import Params, block_slices
 from reconstruct.rotations import quat_from_matrix, quat_plus_jacobian, rotation_angle_deg, rz
@@ -86,6 +88,10 @@ class CalibrationOptions:
         Stop iterating when the correction changes by less than this (max over dots), pixels.
     reject_sigma : float or None
         The paper's rejection threshold in estimated standard deviations (None: no rejection).
+    loss : {"none", "huber", "cauchy"}
+        The engine's robust loss in every solve (:class:`reconstruct.engine.SolveOptions`).
+    loss_scale_px : float
+        Where the loss starts to bend, pixels (the observations are whitened with 1 px).
     max_iterations : int
         LM iterations per robust round.
     min_frames : int
@@ -108,6 +114,8 @@ class CalibrationOptions:
     max_bias_passes: int = 5
     bias_tolerance_px: float = 1e-3
     reject_sigma: float | None = 3.0
+    loss: str = "none"
+    loss_scale_px: float = 1.0
     max_iterations: int = 100
     min_frames: int = 1
     f_init_px: float | None = None
@@ -122,6 +130,10 @@ class CalibrationOptions:
             raise ValueError(f"motion must be one of {tuple(MOTIONS)}, got {self.motion!r}")
         if self.distortion not in DISTORTIONS:
             raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if not (np.isfinite(self.loss_scale_px) and self.loss_scale_px > 0):
+            raise ValueError(f"loss_scale_px must be > 0, got {self.loss_scale_px!r}")
         for name in ("max_bias_passes", "max_iterations", "min_frames"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
@@ -187,17 +199,10 @@ class GridObservations:
 
 # -- observations from images -------------------------------------------------------------------------
 
-def _spacing_px(labels: GridLabels, target: DotGrid) -> float:
-    xy = target.points_in_obj()[:, :2]
-    p = apply_homography(labels.H_img_obj, xy)
-    px = apply_homography(labels.H_img_obj, xy + [target.pitch_mm, 0.0])
-    py = apply_homography(labels.H_img_obj, xy + [0.0, target.pitch_mm])
-    return float(np.min(np.minimum(np.linalg.norm(px - p, axis=1), np.linalg.norm(py - p, axis=1))))
-
-
 def plausible(labels: GridLabels, target: DotGrid) -> bool:
     """A labelling whose homography fits its dots to a small fraction of the dot spacing."""
-    return labels.found and labels.rms_px <= MAX_LABEL_RMS_FRACTION * _spacing_px(labels, target)
+    return labels.found and labels.rms_px <= MAX_LABEL_RMS_FRACTION * float(
+        np.min(local_spacing_px(labels.H_img_obj, target)))
 
 
 def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), image_paths=None,
@@ -436,8 +441,8 @@ def solve_pass(model: TurntableModel, params: Params, options: CalibrationOption
     metrics = {"f_px": model.f_px, "tilt_deg": model.tilt_deg, "distance": model.distance}
     metrics.update({name: (lambda p, fn=fn: fn(model, p)) for name, fn in options.metrics.items()})
     return solve(model, params, SolveOptions(
-        solver=options.solver, max_iterations=options.max_iterations,
-        reject_sigma=options.reject_sigma if final else None, compute_covariance=final,
+        solver=options.solver, max_iterations=options.max_iterations, loss=options.loss,
+        loss_scale=options.loss_scale_px, reject_sigma=options.reject_sigma if final else None, compute_covariance=final,
         metrics=metrics))
 
 
@@ -555,6 +560,8 @@ class CalibrationResult:
     bias_passes : list of dict per solve: ``max_change_px`` of the correction, ``rms_bias_px``.
     initial : dict, the start values.
     sigma : dict, standard deviations (:func:`derived_sigmas`).
+    off_homography : (n_images, rows*cols) bool or None, the labelled dots left out of the solve
+        because they lie off their frame's robust homography (:func:`calib.grid.off_homography`).
     """
 
     status: str
@@ -572,6 +579,7 @@ class CalibrationResult:
     bias_passes: list = field(default_factory=list)
     initial: dict = field(default_factory=dict)
     sigma: dict = field(default_factory=dict)
+    off_homography: np.ndarray | None = None
 
     @property
     def usable(self) -> bool:
@@ -618,6 +626,8 @@ class CalibrationResult:
                                                "dot_diameter_mm": obs.target.dot_diameter_mm},
                "frames_used": int(len(self.frames_used)),
                "frame_status": list(obs.status), "image_paths": obs.image_paths}
+        if self.off_homography is not None:
+            out["off_homography"] = [int(n) for n in self.off_homography.sum(axis=1)]
         if self.engine is None:
             return _jsonable(out)
         m, p = self.model, self.params
@@ -709,9 +719,12 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     """
     options = CalibrationOptions() if options is None else options
     options.check()
-    obs = observations
+    off = np.array([off_homography(uv, observations.target) for uv in observations.uv])
+    # the solve sees only the dots on their frame's robust homography (init and LM alike)
+    obs = replace(observations, uv=np.where(off[:, :, None], np.nan, observations.uv))
     frames = obs.frames_found()
-    base = dict(observations=obs, options=options, frames_used=frames)
+    base = dict(observations=observations, options=options, frames_used=frames,
+                off_homography=off)
     if len(frames) < options.min_frames:
         return CalibrationResult("too few frames", f"the grid was found in {len(frames)} of "
                                  f"{obs.n_images} images, need at least {options.min_frames}", **base)
@@ -757,6 +770,12 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     out = CalibrationResult(last.status, last.message, **base, model=model, engine=last,
                             passes=passes, ipoint=ipoint, iframe=iframe, uv_measured=uv_measured,
                             bias_px=bias, bias_passes=bias_passes, initial=values)
-    if last.usable:
+    if last.usable and not model.f_px(last.params) > 0:
+        # the image of a plane is also fitted by the camera turned half round its axis with f < 0
+        # (P1), or with the grid behind it (P2, eta < 0): a mirror solution, not a calibration
+        out.status = "mirrored"
+        out.message = (f"the solve ended at f = {model.f_px(last.params):.4g} px, the mirror image "
+                       "of a camera (gross outliers can pull it there)")
+    elif last.usable:
         out.sigma = derived_sigmas(model, last.params, last)
     return out

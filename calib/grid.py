@@ -375,7 +375,7 @@ def _complete(labels: GridLabels, centres, areas, target: DotGrid, gate, area_ra
         return labels
     obj_xy = target.points_in_obj()[:, :2]
     H = labels.H_img_obj
-    spacing = _local_spacing_px(H, target)
+    spacing = local_spacing_px(H, target)
     index = labels.detection_index.copy()
     free = np.setdiff1d(np.arange(len(centres)), index[index >= 0])
     if len(free):
@@ -405,7 +405,29 @@ def _complete(labels: GridLabels, centres, areas, target: DotGrid, gate, area_ra
     return _finish(target, centres, index, labels.status)
 
 
-def _local_spacing_px(H_img_obj, target: DotGrid) -> np.ndarray:
+def off_homography(uv, target: DotGrid) -> np.ndarray:
+    """``(rows*cols,)`` bool: the labelled dots (``uv (rows*cols, 2)``, NaN where missing) farther
+    than :data:`_OUTLIER_FRACTION` of the local dot spacing from a homography fitted robustly
+    (least median of squares, which holds up to half the dots wrong) to the labelled dots.
+
+    All False when fewer than 5 dots are labelled (no redundancy) or no homography is found."""
+    uv = np.asarray(uv, float)
+    if uv.shape != (target.n_dots, 2):
+        raise ValueError(f"uv must have shape ({target.n_dots}, 2), got {uv.shape}")
+    ok = np.isfinite(uv[:, 0])
+    out = np.zeros(target.n_dots, bool)
+    if ok.sum() < 5:
+        return out
+    obj_xy = target.points_in_obj()[:, :2]
+    H, _ = cv2.findHomography(obj_xy[ok], uv[ok], cv2.LMEDS)
+    if H is None or not np.all(np.isfinite(H)):
+        return out
+    residual = np.linalg.norm(apply_homography(H, obj_xy[ok]) - uv[ok], axis=1)
+    out[ok] = residual > _OUTLIER_FRACTION * local_spacing_px(H, target)[ok]
+    return out
+
+
+def local_spacing_px(H_img_obj, target: DotGrid) -> np.ndarray:
     """``(rows*cols,)`` image distance to the nearest lattice neighbour of each dot under H."""
     xy = target.points_in_obj()[:, :2]
     p = apply_homography(H_img_obj, xy)
@@ -470,18 +492,13 @@ def associate(centres_uv, predicted_uv, gate_px, target: DotGrid, *, min_fractio
     index[(index >= 0) & (taken[np.maximum(index, 0)] > 1)] = -1  # claimed twice: neither
     if np.sum(index >= 0) < need:
         return _not_found(target, f"{np.sum(index >= 0)} dots near the prediction, need {need}")
-    result = _finish(target, centres, index, TRACKED)
-    if not result.found:
-        return result
-    obj_xy = target.points_in_obj()[:, :2]
-    residual = np.linalg.norm(apply_homography(result.H_img_obj, obj_xy) - result.uv, axis=1)
-    bad = residual > _OUTLIER_FRACTION * _local_spacing_px(result.H_img_obj, target)
+    uv = np.where((index >= 0)[:, None], centres[np.maximum(index, 0)], np.nan)
+    bad = off_homography(uv, target)
     if np.any(bad):
         index[bad] = -1
         if np.sum(index >= 0) < need:
             return _not_found(target, "tracked dots do not fit one homography")
-        result = _finish(target, centres, index, TRACKED)
-    return result
+    return _finish(target, centres, index, TRACKED)
 
 
 class GridTracker:
@@ -516,7 +533,7 @@ class GridTracker:
         moved = apply_homography(H_pred, xy)
         shift = moved - apply_homography(last.H_img_obj, xy)
         uv = np.where(np.isfinite(last.uv), last.uv + shift, moved)
-        return uv, self.gate * _local_spacing_px(H_pred, self.target)
+        return uv, self.gate * local_spacing_px(H_pred, self.target)
 
     def label(self, frame_number: int, centres_uv, areas_px=None) -> GridLabels:
         """Label one frame's detections: tracked if possible, else labelled afresh."""
@@ -546,7 +563,7 @@ class GridTracker:
             return labels
         j_ref, reference = self._good[-1]
         residual = turntable_residual_px(reference, labels, self.target)
-        limit = _TURN_RMS_FRACTION * float(np.min(_local_spacing_px(labels.H_img_obj, self.target)))
+        limit = _TURN_RMS_FRACTION * float(np.min(local_spacing_px(labels.H_img_obj, self.target)))
         if residual <= limit:
             return labels
         return GridLabels(labels.uv, labels.detection_index,

@@ -148,3 +148,68 @@ def test_radial_distortion_is_estimated():
     assert js["dist"][1] == pytest.approx(0.02, abs=5e-3)
     assert js["f_px"] == pytest.approx(450.0, rel=1e-3)
     assert js["distance"] == pytest.approx(truth["distance"], rel=1e-3)
+
+
+def test_dots_off_their_frames_homography_are_left_out_of_the_solve():
+    """Labelled dots moved anywhere in the image (a wrong label far from its dot) are found by the
+    robust homography of their frame and left out: the estimate equals the one without them."""
+    truth = _truth(8)
+    clean = _observations(truth, noise_px=0.3, seed=1)
+    uv = clean.uv.copy()
+    rng = np.random.default_rng(2)
+    moved = [(j, i) for j in range(8) for i in rng.choice(TARGET.n_dots, 5, replace=False)]
+    for j, i in moved:  # 10 % of the dots, at least 2 dot spacings (~60 px) from where they were
+        while np.linalg.norm(uv[j, i] - clean.uv[j, i]) < 60.0:
+            uv[j, i] = rng.uniform([0, 0], truth["image_size"])
+    dirty = calibrate(GridObservations(TARGET, truth["image_size"], uv, clean.status))
+    without = clean.uv.copy()
+    for j, i in moved:
+        without[j, i] = np.nan
+    reference = calibrate(GridObservations(TARGET, truth["image_size"], without, clean.status))
+    assert dirty.usable and reference.usable
+    np.testing.assert_array_equal(np.argwhere(dirty.off_homography), sorted(moved))
+    assert dirty.to_json()["off_homography"] == [5] * 8
+    # the same observations go in: the same estimate, to the solver's tolerance
+    assert dirty.to_json()["f_px"] == pytest.approx(reference.to_json()["f_px"], rel=1e-9)
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+def test_a_robust_loss_on_clean_data_changes_the_estimate_within_its_sigma(loss):
+    truth = _truth(8)
+    obs = _observations(truth, noise_px=0.3, seed=4)
+    plain = calibrate(obs).to_json()
+    robust = calibrate(obs, CalibrationOptions(loss=loss, loss_scale_px=1.0)).to_json()
+    assert robust["usable"]
+    # 0.3 px noise and a 1 px scale: 1 % of the residual norms pass the bend (3.3 sigma), so the
+    # estimate moves by a small part of its standard deviation; 0.5 sigma catches a loss applied
+    # at the wrong scale (e.g. in units of sigma_hat) or not at all paired with a covariance
+    for key in ("f_px", "tilt_deg", "distance"):
+        assert abs(robust[key] - plain[key]) < 0.5 * plain["sigma"][key], key
+    with pytest.raises(ValueError, match="loss must be one of"):
+        CalibrationOptions(loss="l1").check()
+    with pytest.raises(ValueError, match="loss_scale_px"):
+        CalibrationOptions(loss_scale_px=0.0).check()
+
+
+def test_a_solve_ending_at_the_mirror_camera_is_not_usable(monkeypatch):
+    """f -> -f with the camera turned half round its optical axis images a plane identically: a
+    solve started there stays there, and is refused (status "mirrored"), not reported as f < 0."""
+    import calib.calibrate as cc
+    from reconstruct.rotations import quat_from_matrix, quat_to_matrix, rz
+
+    honest = cc.initial_values
+
+    def mirrored(obs, frames, options):
+        values = honest(obs, frames, options)
+        half_turn = rz(np.pi)
+        values.update(f=-values["f"], t=half_turn @ values["t"],
+                      q_cam_table=quat_from_matrix(half_turn @ quat_to_matrix(values["q_cam_table"])))
+        return values
+
+    truth = _truth(8)
+    obs = _observations(truth, noise_px=0.3, seed=5)
+    assert calibrate(obs).usable
+    monkeypatch.setattr(cc, "initial_values", mirrored)
+    res = calibrate(obs)
+    assert res.status == "mirrored" and not res.usable, (res.status, res.message)
+    assert "f = -" in res.message
