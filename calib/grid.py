@@ -53,6 +53,9 @@ REJECTED = "rejected"
 
 # a residual above this fraction of the local dot spacing is not the right dot
 _OUTLIER_FRACTION = 0.25
+# ... nor one above this many noise standard deviations (a 2D Gaussian exceeds 5 sigma with
+# probability exp(-12.5) = 4e-6, so a right dot is dropped as off its homography about never)
+_OFF_HOMOGRAPHY_SIGMA = 5.0
 # an unused detection this close (in pitches, per axis) to a lattice point beyond the grid is taken
 # for a dot of the same lattice (see _complete)
 _ON_LATTICE_PITCH = 0.1
@@ -406,9 +409,11 @@ def _complete(labels: GridLabels, centres, areas, target: DotGrid, gate, area_ra
 
 
 def off_homography(uv, target: DotGrid) -> np.ndarray:
-    """``(rows*cols,)`` bool: the labelled dots (``uv (rows*cols, 2)``, NaN where missing) farther
-    than :data:`_OUTLIER_FRACTION` of the local dot spacing from a homography fitted robustly
-    (least median of squares, which holds up to half the dots wrong) to the labelled dots.
+    """``(rows*cols,)`` bool: the labelled dots (``uv (rows*cols, 2)``, NaN where missing) off a
+    homography fitted robustly (least median of squares, which holds up to half the dots wrong) to
+    the labelled dots: farther than :data:`_OUTLIER_FRACTION` of the local dot spacing from it, and
+    than :data:`_OFF_HOMOGRAPHY_SIGMA` times the noise the median residual implies (which keeps the
+    dots of a grazing view, whose spacing along the view is a few noise levels).
 
     All False when fewer than 5 dots are labelled (no redundancy) or no homography is found."""
     uv = np.asarray(uv, float)
@@ -423,7 +428,11 @@ def off_homography(uv, target: DotGrid) -> np.ndarray:
     if H is None or not np.all(np.isfinite(H)):
         return out
     residual = np.linalg.norm(apply_homography(H, obj_xy[ok]) - uv[ok], axis=1)
-    out[ok] = residual > _OUTLIER_FRACTION * local_spacing_px(H, target)[ok]
+    # the median of a 2D Gaussian's norm is sqrt(2 ln 2) = 1.177 of its per-axis sigma
+    noise_px = np.median(residual) / np.sqrt(2.0 * np.log(2.0))
+    limit = np.maximum(_OUTLIER_FRACTION * local_spacing_px(H, target)[ok],
+                       _OFF_HOMOGRAPHY_SIGMA * noise_px)
+    out[ok] = residual > limit
     return out
 
 
