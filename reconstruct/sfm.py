@@ -248,7 +248,8 @@ class SfmResult:
 
     Attributes
     ----------
-    status : {"ok", "no_parallax", or an engine status ("failed", "degenerate", ...)}
+    status : {"ok", "no_parallax", "behind_camera", "ambiguous", "uncertain", or an engine status
+        ("failed", "degenerate", ...)}; only "ok" is usable (:func:`usability`).
     message : str
     model : TurntableModel over every observation of the reconstructed points, or None.
     params : Params of ``model``, or None.
@@ -259,10 +260,17 @@ class SfmResult:
     history : list of dict, per iteration over all stages (``stage`` numbers them; ``n_frames`` the
         window), with ``err3d_<kind>`` when the truth is given.
     iterations : int, LM iterations over all stages.
-    stages : list of dict, ``n_frames``, ``n_points``, ``iterations``, ``cost``, ``status`` per stage.
+    stages : list of dict, ``n_frames``, ``n_points``, ``iterations``, ``cost``, ``status`` per stage,
+        ``reflection``: :func:`reflection_verdict` of a stage with the depth check, else None, and
+        ``superseded``: a first window whose depth check was :func:`ambiguous`, solved again
+        from the start as part of the next, larger window.
     depth_reversals : int, reflections that lowered the cost and were kept.
     tracks_rejected : int, tracks dropped as a whole (:func:`bad_tracks`).
     angle_start : {"flat", "pairs"}, the start the motion came from (``SfmOptions.angle_start``).
+    point_sigma : float, median over the points of ``sqrt(trace C_i)``, ``C_i`` a point's marginal
+        covariance at the solution at the noise the residuals show, in scene units
+        (:func:`point_sigma_median`); NaN when not computed.
+    size : float, RMS distance of the points from their centroid, scene units.
     tracks, camera, options, truth_points : the inputs.
     """
 
@@ -284,6 +292,8 @@ class SfmResult:
     truth_points: np.ndarray | None = None
     tracks_rejected: int = 0
     angle_start: str = "flat"
+    point_sigma: float = float("nan")
+    size: float = float("nan")
 
     @property
     def usable(self) -> bool:
@@ -370,6 +380,7 @@ class SfmResult:
             "tilt_deg": m.tilt_deg(p), "distance": m.distance(p),
             "image_size": None if self.camera.image_size is None else list(self.camera.image_size),
             "rms_px": self.rms_px, "median_error_px": self.median_error_px(),
+            "point_sigma": _plain(self.point_sigma), "size": _plain(self.size),
             "observations": int(m.n_observations), "rejected": int(self.rejected.sum()),
             "tracks_with_rejections": int(len(set(self.track_ids[m.ipoint[self.rejected]]))),
             "n_frames": int(m.n_frames), "n_points": int(m.n_points),
@@ -672,6 +683,15 @@ class _Problem:
         m.check_layout()
         return m, p0
 
+    def snapshot(self) -> tuple:
+        """Copies of the running estimate and its flags, for :meth:`restore`."""
+        return (self.params.copy(), self.point_known.copy(), self.point_bad.copy(), self.frame_known.copy())
+
+    def restore(self, snapshot: tuple) -> None:
+        params, point_known, point_bad, frame_known = snapshot
+        self.params = params.copy()
+        self.point_known[:], self.point_bad[:], self.frame_known[:] = point_known, point_bad, frame_known
+
     def start_angles(self, theta: np.ndarray) -> None:
         """Start every frame at the turntable angle ``theta (F,)`` radians (free motion:
         ``q_j = Rz(theta_j)``, ``t_j = 0``) and mark the motion known, so that no stage
@@ -868,14 +888,66 @@ def bad_tracks(model: TurntableModel, result, reject_sigma: float) -> np.ndarray
     return np.sqrt(ms) > reject_sigma * sigma
 
 
+def common_cost(model: TurntableModel, a, b) -> tuple[float, float]:
+    """``0.5 |r|^2`` of engine results ``a`` and ``b`` over the observations neither rejected (the
+    costs the engine reports are over each branch's own kept observations, so a branch that
+    rejected more would look better)."""
+    used = ~(a.rejected | b.rejected)
+    out = []
+    for res in (a, b):
+        r = model.evaluate(res.params, jacobians=False).residuals[used]
+        out.append(0.5 * float(np.einsum("nk,nk->", r, r)))
+    return out[0], out[1]
+
+
+def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict) -> dict:
+    """Which of the two depth branches (section 10) to keep, and how clearly the data decide.
+
+    A branch with every observation in front of the camera beats one with observations behind it
+    (a scene behind the camera is no solution, however well it fits). Otherwise the reflection is
+    kept when its cost over the observations both branches kept is lower by more than ``1e-3`` of
+    the direct cost (and ``1e-8`` per observation: at zero noise both are rounding).
+
+    Returns
+    -------
+    dict: ``reflected`` (bool), ``chi2_gap`` (twice the cost of the discarded branch minus the
+    kept one's, over the kept branch's ``sigma_hat ** 2``: the chi-square difference at the noise
+    the residuals show, not the stated one; > 0 when the kept one fits better), ``behind`` and ``behind_discarded`` (observations
+    behind the camera), ``gap_rel`` (RMS difference of the two structures after the best similarity,
+    over the RMS distance of the kept points from their centroid) and, with truth metrics,
+    ``err3d_kept`` / ``err3d_discarded``. None of the numbers when a branch is not usable.
+    """
+    if not (direct.usable and flipped.usable):
+        return {"reflected": bool(flipped.usable)}
+    behind_d, behind_f = (int(np.sum(~model.in_front(r.params))) for r in (direct, flipped))
+    cost_d, cost_f = common_cost(model, direct, flipped)
+    if (behind_d == 0) != (behind_f == 0):
+        reflected = behind_f == 0
+    else:
+        reflected = cost_f < cost_d - max(1e-3 * cost_d, 1e-8 * model.n_observations)
+    kept, other = (flipped, direct) if reflected else (direct, flipped)
+    X = kept.params.points
+    size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
+    variance = kept.sigma_hat ** 2 if np.isfinite(kept.sigma_hat) and kept.sigma_hat > 0 else 1.0
+    out = {"reflected": bool(reflected),
+           "chi2_gap": 2.0 * ((cost_d - cost_f) if reflected else (cost_f - cost_d)) / variance,
+           "behind": behind_f if reflected else behind_d,
+           "behind_discarded": behind_d if reflected else behind_f,
+           "gap_rel": align_similarity(other.params.points, X).rms / max(size, 1e-300)}
+    if "err3d_similarity" in metrics:
+        out["err3d_kept"] = float(metrics["err3d_similarity"](kept.params))
+        out["err3d_discarded"] = float(metrics["err3d_similarity"](other.params))
+    return out
+
+
 def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, truth_points,
                  stage_index: int, depth_check: bool):
     """One stage: solve the window of the first ``n`` frames and write the estimate back into
     ``state``.
 
     With ``depth_check`` the solve first runs ``options.depth_probe_iterations``; from there it
-    continues both as it is and reflected in depth (:func:`reflect_in_depth`) and keeps the lower
-    cost. The probe matters: on the 1° sphere test with free motion some starts head for the
+    continues both as it is and reflected in depth (:func:`reflect_in_depth`) and keeps one by
+    :func:`reflection_verdict`. The probe matters: on the 1° sphere test with free motion some starts head for the
     depth-reversed solution along a long, nearly flat valley (err3d still 40 after 100 iterations),
     while the reflection of the probe converges in 10-30. With ``options.reject_sigma`` whole
     tracks that :func:`bad_tracks` flags are dropped and the window solved again (at most
@@ -883,9 +955,10 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
 
     Returns
     -------
-    (engine result, history, model, points, obs, reflected, discarded_iterations)
+    (engine result, history, model, points, obs, verdict): ``verdict`` is
+    :func:`reflection_verdict`'s dict plus ``discarded_iterations``, or None without the check.
     """
-    history, reflected, discarded, offset = [], False, 0, 0
+    history, reflected, verdict, offset = [], False, None, 0
     for attempt in range(options.track_rejection_rounds + 1):
         frames, points, obs = state.window(n)
         state.start_frames(frames)
@@ -910,12 +983,10 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
             if probe.usable:
                 direct = run(probe.params, iterations, reject)
                 flipped = run(reflect_in_depth(model, probe.params), iterations, reject)
-                # keep the reflection only when it explains the data clearly better (at zero noise
-                # both costs are rounding noise; 1e-8 per observation is an RMS of 1e-4 sigma)
-                reflected = bool(flipped.usable and (not direct.usable or flipped.cost < direct.cost - max(
-                    1e-3 * direct.cost, 1e-8 * model.n_observations)))
+                verdict = reflection_verdict(model, direct, flipped, metrics)
+                reflected = verdict["reflected"]
                 res, other = (flipped, direct) if reflected else (direct, flipped)
-                discarded += other.iterations
+                verdict["discarded_iterations"] = int(other.iterations)
                 history += [dict(h, iteration=h["iteration"] + offset) for h in probe.history]
                 offset += probe.iterations
         else:
@@ -937,7 +1008,78 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
             break
         state.point_bad[points[bad]] = True
     res.iterations = offset
-    return res, history, model, points, obs, reflected, discarded
+    return res, history, model, points, obs, verdict
+
+
+def point_sigma_median(model: TurntableModel, params: Params, sigma_hat: float, solver: str) -> float:
+    """Median over the points of ``sqrt(trace C_i)``, ``C_i`` the marginal covariance of point ``i``
+    at ``params``, in scene units, at the noise the residuals show (the covariance for the stated
+    noise times ``sigma_hat``, the residuals' own estimate in units of it). ``inf`` when the normal
+    equations are singular (an undetermined structure).
+
+    The information is that of every observation of ``model``, the rejected ones too: they are few,
+    and without them a point could lose all its observations and with it the gauge it carries. The
+    engine computes the covariance after one LM iteration damped to a step of nothing
+    (``initial_trust_radius`` 1e-30), i.e. at ``params``.
+    """
+    res = solve(model, params, SolveOptions(solver=solver, max_iterations=1, initial_trust_radius=1e-30,
+                                            reject_sigma=None, compute_covariance=True))
+    if not res.usable or res.covariance is None:
+        return float("inf")
+    trace = np.trace(res.covariance.points, axis1=1, axis2=2)
+    return float(np.sqrt(np.median(trace)) * sigma_hat)
+
+
+BEHIND_CAMERA, AMBIGUOUS, UNCERTAIN = "behind_camera", "ambiguous", "uncertain"
+#: two depth branches whose chi-square differs by less than this are not told apart by the data
+#: (9 = a 3-sigma difference for one degree of freedom)
+AMBIGUOUS_CHI2 = 9.0
+#: ... when their structures differ by more than this fraction of the structure's size (RMS radius);
+#: below it both branches found the same solution
+AMBIGUOUS_GAP_REL = 0.1
+#: a structure whose points' standard deviation (``SfmResult.point_sigma``) exceeds this fraction of
+#: its size is not determined by the data. Generous: on the paper's sphere test, 8 frames of 1
+#: degree at 1 px, it is 104 % with free motion and 28 % on the turntable (it scales with the noise)
+UNCERTAIN_REL = 0.5
+
+
+def ambiguous(verdict: dict | None) -> bool:
+    """Whether a :func:`reflection_verdict` leaves the depth undecided: the discarded branch in
+    front of the camera, a different structure (``gap_rel > AMBIGUOUS_GAP_REL``) and a chi-square
+    within ``AMBIGUOUS_CHI2`` of the kept one."""
+    return bool(verdict and "chi2_gap" in verdict and verdict["chi2_gap"] < AMBIGUOUS_CHI2
+                and verdict["gap_rel"] > AMBIGUOUS_GAP_REL and verdict["behind_discarded"] == 0)
+
+
+def usability(stages: list, behind: int, point_sigma: float, size: float) -> tuple[str, str]:
+    """``(status, reason)`` of a converged reconstruction: ``("ok", "")``, or why it is not usable.
+
+    Parameters
+    ----------
+    stages : the stage dicts of :func:`reconstruct` (``reflection`` from :func:`reflection_verdict`).
+    behind : observations behind the camera at the solution.
+    point_sigma, size : :class:`SfmResult`'s, scene units.
+
+    Returns
+    -------
+    ``behind_camera`` (a scene behind the camera is no solution), ``ambiguous`` (a depth check of a
+    stage not ``superseded`` is :func:`ambiguous`),
+    ``uncertain`` (``point_sigma > UNCERTAIN_REL * size``; NaN passes), in that order, else ``ok``.
+    """
+    if behind:
+        return BEHIND_CAMERA, f"{behind} observations behind the camera"
+    for k, s in enumerate(stages):
+        v = s.get("reflection")
+        if not s.get("superseded") and ambiguous(v):
+            return AMBIGUOUS, (f"ambiguous depth: in stage {k} ({s['n_frames']} frames) a depth-reversed "
+                               f"structure {100 * v['gap_rel']:.0f} % of the size away fits the tracks as "
+                               f"well (chi-square {v['chi2_gap']:.2g} apart, < {AMBIGUOUS_CHI2:g}); more "
+                               f"rotation or a wider view would decide it")
+    if point_sigma > UNCERTAIN_REL * size:
+        return UNCERTAIN, (f"uncertain: the points' standard deviation {point_sigma:.3g} is "
+                           f"{100 * point_sigma / size:.0f} % of the structure's size {size:.3g} "
+                           f"(> {100 * UNCERTAIN_REL:g} %)")
+    return OK, ""
 
 
 def check_start(start, state: "_Problem") -> None:
@@ -975,8 +1117,10 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     Returns
     -------
     SfmResult
-        Status ``"ok"``; ``"no_parallax"`` when no track moves ``MIN_PARALLAX_PX``; or the engine
-        status of a failed solve. Bad input raises ``ValueError``.
+        Status ``"ok"``; ``"no_parallax"`` when no track moves ``MIN_PARALLAX_PX``; the engine
+        status of a failed solve; or, for a converged one that is not to be trusted,
+        ``"behind_camera"``, ``"ambiguous"`` or ``"uncertain"`` (:func:`usability`; the model and
+        parameters are then kept for inspection). Bad input raises ``ValueError``.
     """
     options = SfmOptions() if options is None else options
     if not isinstance(options, SfmOptions):
@@ -1025,25 +1169,33 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     history, stages, reversals, offset = [], [], 0, 0
     bar = tqdm(total=len(sizes), desc="stages", unit="stage", leave=False,
                disable=not (options.progress and len(sizes) > 1))
+    snapshot, first = state.snapshot(), 0
     try:
         for k, n in enumerate(sizes):
             final = k == len(sizes) - 1
-            res, stage_history, model, points, obs, flipped, discarded = _solve_stage(
-                state, n, options, final, truth_points, k,
-                start is None and options.depth_check and (k == 0 or final))
-            reversals += int(flipped)
+            res, stage_history, model, points, obs, verdict = _solve_stage(
+                state, n, options, final, truth_points, k - first,
+                start is None and options.depth_check and (k == first or final))
+            # an undecided depth in the first window: start again with the next, larger window
+            superseded = k == first and not final and ambiguous(verdict)
+            flipped = bool(verdict and verdict["reflected"])
+            reversals += int(flipped and not superseded)
             for h in stage_history:
                 history.append(dict(h, iteration=h["iteration"] + offset, stage=k, n_frames=n))
             offset += res.iterations
             stages.append({"n_frames": int(n), "n_points": int(points.size),
                            "iterations": int(res.iterations),
                            "cost": float(res.cost), "status": res.status, "depth_reversed": flipped,
-                           "discarded_iterations": int(discarded)})
+                           "discarded_iterations": int(verdict["discarded_iterations"]) if verdict else 0,
+                           "reflection": verdict, "superseded": superseded})
             bar.update()
             if not res.usable:
                 base.status, base.message = res.status, f"stage {k} ({n} frames): {res.message}"
                 base.history, base.iterations, base.stages = history, offset, stages
                 return base
+            if superseded:
+                state.restore(snapshot)
+                first = k + 1
     finally:
         bar.close()
     # the final model numbers points in window order; report them in track-id order
@@ -1055,8 +1207,12 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     params = Params(res.params.points[order].copy(), res.params.frames.copy(), res.params.globals_.copy())
     if options.refine_camera and m_final.motion == "turntable":
         params = turn_to_convention(m_final, params)
-    behind = ~m_final.in_front(params)
-    message = res.message + (f"; {int(behind.sum())} observations behind the camera" if behind.any() else "")
-    return SfmResult(OK, message, tracks, camera, options, m_final, params, data.frame_ids,
-                     data.track_ids[pts_sorted], data.rows[obs], res.rejected.copy(), history, offset,
-                     stages, reversals, truth_points, int(state.point_bad.sum()), base.angle_start)
+    behind = int(np.sum(~m_final.in_front(params)))
+    point_sigma = point_sigma_median(m_final, params, res.sigma_hat, options.solver)
+    X = params.points
+    size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
+    status, why = usability(stages, behind, point_sigma, size)
+    return SfmResult(status, "; ".join([why, res.message] if why else [res.message]), tracks, camera,
+                     options, m_final, params, data.frame_ids, data.track_ids[pts_sorted], data.rows[obs],
+                     res.rejected.copy(), history, offset, stages, reversals, truth_points,
+                     int(state.point_bad.sum()), base.angle_start, point_sigma, size)
