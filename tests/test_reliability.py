@@ -83,6 +83,24 @@ def test_large_steps_converge_from_the_pairs_start(workflow, seed):
     assert out["outcome"] == "ok", out
 
 
+#: two in-envelope scenes of the seed-10 check that were confident wrong answers: the reflection was
+#: kept with observations behind the camera (camera 69 deg above the table), and a first window of
+#: 5 frames over 6.6 deg chose the wrong depth (free motion)
+FIXED_INSIDE = {
+    "turntable": dict(workflow="turntable", fov_deg=52.761, f_px=645.194, fill=0.638, tilt_deg=158.656,
+                      distance=200.0, frames=19, total_deg=273.815, step_deg=14.411, noise_px=0.665,
+                      dropout=0.246),
+    "free": dict(workflow="free", fov_deg=42.584, f_px=821.104, fill=0.262, tilt_deg=155.778,
+                 distance=489.769, frames=21, total_deg=27.889, step_deg=1.328, noise_px=0.56, dropout=0.214),
+}
+
+
+@pytest.mark.parametrize("workflow,seed", [("turntable", 1064), ("free", 2177)])
+def test_depth_check_prefers_the_front_and_regrows_an_undecided_first_window(workflow, seed):
+    out = robustness.run_scene(FIXED_INSIDE[workflow], seed)
+    assert out["outcome"] == "ok", out
+
+
 def test_the_scan_prediction_matches_the_scatter():
     """The Cramér-Rao prediction the sweep judges by is itself right: over 6 seeded draws of one
     turntable scene the RMS of the 3D error is close to the predicted one."""

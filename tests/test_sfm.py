@@ -293,3 +293,32 @@ def test_angle_start_auto_keeps_the_paper_start_at_small_steps():
     assert res.usable and res.angle_start == "flat"
     with pytest.raises(ValueError, match="angle_start"):
         SfmOptions(angle_start="zero").check()
+
+
+def test_free_motion_over_seven_degrees_is_ambiguous_in_depth_and_says_so():
+    # 8 frames of 1 deg at 0.5 px, free motion: the depth-reversed structure fits within chi-square
+    # ~1-5 (seed 1 keeps it: 3D error 41 on a sphere of diameter 100); either way not usable
+    for seed in (0, 1):
+        tracks, camera, _, P, _ = sim_case(seed=seed, noise=0.5, step_deg=1.0)
+        res = reconstruct(tracks, camera, SfmOptions(mode="free", sigma_px=0.5), truth_points=P)
+        assert res.status == "ambiguous" and not res.usable, res.message
+        assert "depth-reversed structure" in res.message
+        assert res.model is not None and res.to_json()["usable"] is False   # kept for inspection
+
+
+def test_usability_names_the_first_reason():
+    from reconstruct.sfm import usability
+    decided = {"chi2_gap": 50.0, "gap_rel": 0.9, "behind_discarded": 0}
+    undecided = {"chi2_gap": 2.0, "gap_rel": 0.9, "behind_discarded": 0}
+    stage = lambda v, superseded=False: {"n_frames": 8, "reflection": v, "superseded": superseded}
+    assert usability([stage(decided)], 0, 1.0, 50.0) == ("ok", "")
+    assert usability([stage(decided)], 3, 1.0, 50.0)[0] == "behind_camera"
+    assert usability([stage(undecided)], 0, 1.0, 50.0)[0] == "ambiguous"
+    # a first window solved again with more frames no longer counts; nor does the same structure
+    # (gap 1 %) or a discarded branch behind the camera
+    assert usability([stage(undecided, True), stage(decided)], 0, 1.0, 50.0)[0] == "ok"
+    assert usability([stage(dict(undecided, gap_rel=0.01))], 0, 1.0, 50.0)[0] == "ok"
+    assert usability([stage(dict(undecided, behind_discarded=4))], 0, 1.0, 50.0)[0] == "ok"
+    assert usability([stage(None)], 0, 30.0, 50.0)[0] == "uncertain"
+    assert usability([stage(None)], 0, float("inf"), 50.0)[0] == "uncertain"
+    assert usability([stage(None)], 0, float("nan"), 50.0)[0] == "ok"     # not computed
