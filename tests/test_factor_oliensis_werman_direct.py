@@ -1,0 +1,168 @@
+"""Oliensis--Werman from intensities (section 3.4) on ray-traced images of a textured sphere."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from reconstruct.factorization import oliensis_werman as ow
+from reconstruct.factorization import oliensis_werman_direct as owd
+
+K_SPHERE = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 59.5], [0.0, 0.0, 1.0]])
+
+
+def sphere_sequence(seed, n_images=8, t_max=0.06, rot_deg=0.5, noise=0.0, size=(120, 160),
+                    K=K_SPHERE, planar_centres=False):
+    """Images of a sphere (centre depth 12, radius 7: it fills the 0.8 x 0.6 rad field of view,
+    depths 5..~8) with a solid texture of 12 plane waves of wavelength 0.6..1.5 (8..30 px at the
+    reference), camera centres within +-t_max and rotations of ~rot_deg. Exact: each pixel is
+    the texture at its ray's hit (band-limited enough to need no anti-aliasing); ``noise`` is
+    Gaussian, intensity units (the texture spans ~0..1).
+
+    Returns images (n_images, h, w), the truth dict (T, R, and the inverse depth map of the
+    reference image, ``zeta`` (h, w)).
+    """
+    rng = np.random.default_rng(seed)
+    centre, radius = np.array([0.0, 0.0, 12.0]), 7.0
+    k_dirs = rng.normal(size=(12, 3))
+    k = k_dirs / np.linalg.norm(k_dirs, axis=1, keepdims=True) * (
+        2 * np.pi / rng.uniform(0.6, 1.5, 12))[:, None]
+    phase, amp = rng.uniform(0, 2 * np.pi, 12), rng.uniform(0.5, 1.0, 12) / 12
+    T = np.vstack([np.zeros(3), rng.uniform(-t_max, t_max, (n_images - 1, 3))])
+    if planar_centres:
+        T[:, 2] = 0.0
+    w = np.radians(rot_deg) * rng.normal(size=(n_images - 1, 3)) / np.sqrt(3)
+    R = np.vstack([np.eye(3)[None], Rotation.from_rotvec(w).as_matrix()])
+    v, u = np.mgrid[:size[0], :size[1]].astype(float)
+    rays = np.linalg.solve(K, np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3).T).T
+    images = []
+    for Ri, Ti in zip(R, T):
+        d = rays @ Ri  # R^T ray, in the reference frame
+        oc = Ti - centre
+        b = d @ oc
+        disc = b ** 2 - np.sum(d * d, 1) * (oc @ oc - radius ** 2)
+        if np.any(disc <= 0):
+            raise ValueError("a ray misses the sphere")
+        t = (-b - np.sqrt(disc)) / np.sum(d * d, 1)
+        X = Ti + t[:, None] * d
+        images.append((0.5 + np.cos(X @ k.T + phase) @ amp).reshape(size))
+        if len(images) == 1:
+            zeta = (1 / X[:, 2]).reshape(size)
+    images = np.array(images) + rng.normal(0, noise, (n_images,) + size)
+    return images, dict(T=T, R=R, zeta=zeta)
+
+
+def direct_errors(res, truth):
+    """Fractional translation error, rotation error (degrees), fractional error of Z (median over
+    pixels), with the global scale fixed on the translations."""
+    T, Th = truth["T"][1:], res.c_cam_in_ref[1:]
+    s = np.sum(Th * T) / np.sum(Th * Th)
+    dR = np.einsum("fji,fjk->fik", res.R_cam_ref[1:], truth["R"][1:])
+    uv = res.pixels_uv.astype(int)
+    Z_true = 1 / truth["zeta"][uv[:, 1], uv[:, 0]]
+    return {"T": np.mean(np.linalg.norm(s * Th - T, axis=1) / np.linalg.norm(T, axis=1)),
+            "R_deg": np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec(), 1)).mean(),
+            "Z": np.median(np.abs(s / res.inverse_depth - Z_true) / Z_true)}
+
+
+def test_intensity_flows_are_the_derivative_of_the_exact_shift():
+    # grad I . (exact image of (p; 1)/zeta after T, R - p), by central differences (step 1e-6)
+    # in each T_a and omega_a at zero motion, against zeta g_a and Psi_a (eq. 8); and the
+    # first-order shifts linear_shifts against the same derivatives
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.4, 0.4, (6, 2))
+    zeta = rng.uniform(0.1, 0.2, 6)
+    grad = rng.normal(size=(6, 2))
+    g, Psi = owd.intensity_flows(p, grad)
+    eps = 1e-6
+    for a in range(3):
+        e = np.zeros((2, 3))
+        e[1, a] = eps
+        R0 = np.broadcast_to(np.eye(3), (2, 3, 3))
+
+        def m(T, R):
+            return np.sum(grad * (owd.exact_positions(p, zeta, T, R)[1] - p), -1)
+
+        num_T = (m(e, R0) - m(-e, R0)) / (2 * eps)
+        num_w = (m(np.zeros((2, 3)), ow.rodrigues(e)) - m(np.zeros((2, 3)), ow.rodrigues(-e))) / (
+            2 * eps)
+        assert np.abs(num_T - zeta * g[:, a]).max() < 1e-8
+        assert np.abs(num_w - Psi[:, a]).max() < 1e-8
+        d_T = owd.linear_shifts(p, zeta, e, np.zeros((2, 3)))[1]
+        d_w = owd.linear_shifts(p, zeta, np.zeros((2, 3)), e)[1]
+        assert np.abs(np.sum(grad * d_T, -1) / eps - num_T).max() < 1e-8
+        assert np.abs(np.sum(grad * d_w, -1) / eps - num_w).max() < 1e-8
+
+
+def test_calibrated_gradients_follow_the_camera_matrix():
+    # I = a u + b v with u = fx x + s y + cx, v = fy y + cy: I_x = a fx, I_y = a s + b fy
+    K = np.array([[300.0, 5.0, 10.0], [0.0, 250.0, 20.0], [0.0, 0.0, 1.0]])
+    g = owd.calibrated_gradients(np.array([2.0]), np.array([3.0]), K)
+    assert np.allclose(g, [[600.0, 10.0 + 750.0]])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_noise_free_sequence_is_recovered_to_the_discretisation(seed):
+    # shifts of up to ~6 px (T 0.15 at depth >= 5, rotations ~1.5 deg); measured errors at the
+    # fixed point T 1.3-1.8e-3, rotation 0.014-0.016 deg, Z 0.2-1.1e-3: the images are sampled
+    # and smoothed (1 px), so the warp matches only to ~1e-4 of the signal. Bounds 2-3x that.
+    images, truth = sphere_sequence(seed, t_max=0.15, rot_deg=1.5)
+    res = owd.oliensis_werman_direct(images, K_SPHERE)
+    assert res.status == "ok" and res.usable
+    e = direct_errors(res, truth)
+    assert e["T"] < 5e-3 and e["R_deg"] < 0.05 and e["Z"] < 3e-3
+    assert len(res.inverse_depth) > 4000  # most of the 50 % most textured pixels stay
+    # the warping iteration is what makes it accurate: the first pass alone is first-order in the
+    # shifts (measured T error 0.9 on seed 0)
+    first = owd.oliensis_werman_direct(images, K_SPHERE, max_iterations=1)
+    first.usable = True
+    assert direct_errors(first, truth)["T"] > 20 * e["T"]
+
+
+def test_errors_grow_with_noise():
+    # 2 sequences per level, shifts up to ~8 px; on 3 sequences the median errors were 0.0016 /
+    # 0.011 / 0.035 (T), 0.02 / 0.16 / 0.54 deg, 0.0002 / 0.0075 / 0.027 (Z) at noise 0, 0.0025,
+    # 0.005 (of a texture spanning ~0..1). Each measure must grow with the noise and stay below
+    # 10 % (1 deg).
+    med = []
+    for noise in (0.0, 0.0025, 0.005):
+        e = []
+        for seed in range(2):
+            images, truth = sphere_sequence(10 + seed, t_max=0.2, rot_deg=2.0, noise=noise)
+            res = owd.oliensis_werman_direct(images, K_SPHERE)
+            assert res.usable
+            e.append(list(direct_errors(res, truth).values()))
+        med.append(np.median(e, axis=0))
+    med = np.array(med)
+    assert np.all(np.diff(med, axis=0) > 0)
+    assert np.all(med[:, [0, 2]] < 0.1) and np.all(med[:, 1] < 1.0)
+
+
+def test_coplanar_centres_and_too_large_motion_are_refused():
+    images, _ = sphere_sequence(0, t_max=0.15, rot_deg=1.5, planar_centres=True)
+    res = owd.oliensis_werman_direct(images, K_SPHERE)
+    assert not res.usable and res.status in ("inconsistent", "degenerate", "diverged")
+    images, _ = sphere_sequence(0, t_max=0.4, rot_deg=4.0)  # shifts up to ~15 px
+    res = owd.oliensis_werman_direct(images, K_SPHERE)
+    assert not res.usable and res.status == "diverged"
+
+
+def test_bad_inputs_raise():
+    images, _ = sphere_sequence(0, n_images=4, size=(30, 40))
+    with pytest.raises(ValueError, match=r"\(n_images, height, width\)"):
+        owd.oliensis_werman_direct(images[0], K_SPHERE)
+    with pytest.raises(ValueError, match="n_images >= 4"):
+        owd.oliensis_werman_direct(images[:3], K_SPHERE)
+    with pytest.raises(ValueError, match="upper triangular"):
+        owd.oliensis_werman_direct(images, K_SPHERE.T)
+    with pytest.raises(ValueError, match="mask of shape"):
+        owd.oliensis_werman_direct(images, K_SPHERE, mask=np.ones((3, 3), bool))
+    with pytest.raises(ValueError, match="no pixel"):
+        owd.oliensis_werman_direct(images, K_SPHERE, mask=np.zeros((30, 40), bool))
+    bad = images.copy()
+    bad[1, 2, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        owd.oliensis_werman_direct(bad, K_SPHERE)
+    with pytest.raises(ValueError, match="gradient_fraction"):
+        owd.oliensis_werman_direct(images, K_SPHERE, gradient_fraction=0)
+    with pytest.raises(ValueError, match="smoothing_px"):
+        owd.oliensis_werman_direct(images, K_SPHERE, smoothing_px=-1)
