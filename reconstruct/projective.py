@@ -260,7 +260,9 @@ class Upgrade:
     message : str
     G : (4, 4), ``X_proj ~ G X_euc`` (homogeneous object points).
     points : (n, 3) upgraded points ``G^-1 X_proj`` (arbitrary scale).
-    R_cam_obj, t_cam_obj : (F, 3, 3), (F, 3), the upgraded cameras ``P_j G ∝ [R | t]``.
+    R_cam_obj, t_cam_obj : (F, 3, 3), (F, 3), the upgraded cameras ``P_j G ∝ K_j [R | t]``.
+    K : (F, 3, 3) or None, the cameras' intrinsics in the normalised image units where they were
+        estimated (:func:`upgrade_right_angles`); None where known (identity).
     """
 
     status: str
@@ -269,6 +271,7 @@ class Upgrade:
     points: np.ndarray
     R_cam_obj: np.ndarray
     t_cam_obj: np.ndarray
+    K: np.ndarray | None = None
 
 
 def _normaliser3(X: np.ndarray) -> np.ndarray:
@@ -325,6 +328,143 @@ def upgrade_known_calibration(result: ProjectiveResult) -> Upgrade:
     Xn_h = np.c_[apply_homogeneous(T3, X), np.ones(len(X))]
     Gn, Xe, R, t = _euclidean_cameras(Pn, Gn, Xn_h)
     return Upgrade(OK, f"absolute quadric eigenvalues {e[:3] / e[0]}", np.linalg.inv(T3) @ Gn, Xe, R, t)
+
+
+# -- upgrade with known right angles -----------------------------------------------------------------
+
+def vanishing_point(ends_h: np.ndarray) -> np.ndarray:
+    """The homogeneous 3D point ``(4,)`` nearest to lying on every line through ``ends_h (k, 2, 4)``
+    (homogeneous endpoints, k >= 2): the point common to parallel lines, on the plane at infinity.
+
+    Minimises ``sum_k |N_kᵀ X|²`` over unit ``X``, with ``N_k`` an orthonormal basis of the
+    complement of line ``k``'s span; unit norm.
+    """
+    E = np.asarray(ends_h, float)
+    if E.ndim != 3 or E.shape[1:] != (2, 4) or len(E) < 2:
+        raise ValueError(f"ends_h must have shape (k, 2, 4) with k >= 2, got {E.shape}")
+    A = np.zeros((4, 4))
+    for line in E:
+        B, _ = np.linalg.qr(line.T)                  # (4, 2) orthonormal basis of the line
+        A += np.eye(4) - B @ B.T
+    return np.linalg.eigh(A)[1][:, 0]
+
+
+def _sym3(v: np.ndarray) -> np.ndarray:
+    """The symmetric 3x3 matrix of its 6 upper-triangle entries ``v`` (row-major)."""
+    S = np.zeros((3, 3))
+    S[np.triu_indices(3)] = v
+    return S + np.triu(S, 1).T
+
+
+def _sym3_rows(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Rows ``(k, 6)`` giving ``a_kᵀ Ω b_k`` linear in the 6 upper-triangle entries of symmetric Ω
+    for vectors ``A, B (k, 3)``."""
+    i, j = np.triu_indices(3)
+    return np.where(i == j, A[:, i] * B[:, j], A[:, i] * B[:, j] + A[:, j] * B[:, i])
+
+
+def _rq_cameras(P: np.ndarray):
+    """``P_j ∝ K_j [R_j | t_j]`` with ``K_j`` upper triangular, positive diagonal, ``K[2, 2] = 1``."""
+    from scipy.linalg import rq
+    K, R, t = [], [], []
+    for Pj in P:
+        Pj = Pj * np.sign(np.linalg.det(Pj[:, :3]))
+        k, r = rq(Pj[:, :3])
+        D = np.diag(np.sign(np.diag(k)))
+        k, r = k @ D, D @ r
+        t.append(np.linalg.solve(k, Pj[:, 3]) / k[2, 2])
+        K.append(k / k[2, 2])
+        R.append(r)
+    return np.array(K), np.array(R), np.array(t)
+
+
+def upgrade_right_angles(result: ProjectiveResult, parallel_groups, orthogonal_pairs,
+                         square_pixels: bool = True) -> Upgrade:
+    """Euclidean frame of a projective reconstruction from known parallel and perpendicular
+    segments (stratified: affine, then metric).
+
+    1. Each group of parallel segments meets in a vanishing point (:func:`vanishing_point`); three
+       or more of them give the plane at infinity ``π``, which is moved to ``(0, 0, 0, 1)``.
+    2. In that affine frame the absolute conic ``Ω`` (3x3 symmetric, Euclidean ``I``) satisfies
+       ``d_aᵀ Ω d_b = 0`` for the directions of every perpendicular pair of groups, and with
+       ``square_pixels`` (zero skew, unit aspect ratio: true of the simulator's and most cameras)
+       ``ω_j = M_j⁻ᵀ Ω M_j⁻¹`` has ``ω_01 = 0`` and ``ω_00 = ω_11`` for every camera
+       ``[M_j | m_j]``. Right angles alone give 3 of ``Ω``'s 5 degrees of freedom on a cube (its
+       three edge directions; the face diagonals add nothing new): the box's aspect ratios stay
+       free, which the square pixels fix. ``Ω`` is the least-squares solution (SVD), and
+       ``Ω = L Lᵀ`` gives the metric frame.
+
+    The normalising camera of ``result`` need not be the true one: the focal length and
+    principal point come back in ``K`` (in its normalised image units).
+
+    Parameters
+    ----------
+    result : ProjectiveResult with segments.
+    parallel_groups : sequence of sequences of segment ids, each group one 3D direction (>= 2
+        segments per group, >= 3 groups).
+    orthogonal_pairs : sequence of ``(a, b)`` indices into ``parallel_groups`` of perpendicular
+        directions.
+    square_pixels : bool, also use zero skew and unit aspect ratio of every camera.
+
+    Returns
+    -------
+    Upgrade with ``K`` (F, 3, 3); ``"degenerate"`` when the constraints leave ``Ω`` undetermined
+    (fewer than 5 independent) or not positive definite.
+    """
+    groups = [np.asarray(g, int) for g in parallel_groups]
+    pairs = np.asarray(orthogonal_pairs, int).reshape(-1, 2)
+    if len(groups) < 3 or any(g.size < 2 for g in groups):
+        raise ValueError(f"need at least 3 parallel groups of at least 2 segments each, got sizes "
+                         f"{[g.size for g in groups]}")
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= len(groups)):
+        raise ValueError(f"orthogonal_pairs must index the {len(groups)} parallel groups, got {pairs.tolist()}")
+    seg_ids = result.inputs.segment_ids
+    unknown = sorted(set(np.concatenate(groups).tolist()) - set(seg_ids.tolist()))
+    if unknown:
+        raise ValueError(f"segment ids {unknown} are not in the reconstruction")
+    X = result.params.points
+    T3 = _normaliser3(X)
+    Xn_h = np.c_[apply_homogeneous(T3, X), np.ones(len(X))]
+    ends = Xn_h[result.inputs.endpoint_index()]                          # (S, 2, 4)
+    V = np.array([vanishing_point(ends[np.searchsorted(seg_ids, g)]) for g in groups])
+    plane = np.linalg.svd(V)[2][-1]                                       # π with π·V_k ≈ 0
+    if abs(plane[3]) < 1e-9 * np.linalg.norm(plane):
+        # 1e-9: the plane at infinity passes (numerically) through the points' centroid
+        return _degenerate("the plane at infinity passes through the points' centroid")
+    H_a = np.eye(4)
+    H_a[3] = plane / plane[3]
+    d = (V @ H_a.T)[:, :3]
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    rows = [_sym3_rows(d[pairs[:, 0]], d[pairs[:, 1]])] if pairs.size else []
+    if square_pixels:
+        Minv = np.linalg.inv((result.cameras() @ np.linalg.inv(T3) @ np.linalg.inv(H_a))[:, :, :3])
+        Minv /= np.linalg.norm(Minv, axis=(1, 2))[:, None, None]
+        c0, c1 = Minv[:, :, 0], Minv[:, :, 1]                            # ω_ab = c_aᵀ Ω c_b
+        rows += [_sym3_rows(c0, c1), _sym3_rows(c0, c0) - _sym3_rows(c1, c1)]
+    A = np.concatenate(rows)
+    if len(A) < 5:
+        return _degenerate(f"{len(A)} constraints on the absolute conic, 5 needed")
+    _, sv, Vt = np.linalg.svd(A)
+    if sv[4] <= 1e-6 * sv[0]:
+        # 1e-6: a 5th constraint below rounding of the others leaves a family of conics
+        return _degenerate(f"the constraints fix only {int(np.sum(sv > 1e-6 * sv[0]))} of the "
+                           f"absolute conic's 5 degrees of freedom (singular values {sv})")
+    Omega = _sym3(Vt[-1])
+    Omega *= np.sign(np.trace(Omega))
+    e = np.linalg.eigvalsh(Omega)
+    if e[0] <= 0:
+        return _degenerate(f"the absolute conic is not positive definite (eigenvalues {e})")
+    H_m = np.eye(4)
+    H_m[:3, :3] = np.linalg.cholesky(Omega).T
+    G = np.linalg.inv(T3) @ np.linalg.inv(H_a) @ np.linalg.inv(H_m)
+    G, Xe, _, _ = _euclidean_cameras(result.cameras(), G, np.c_[X, np.ones(len(X))])
+    K, R, t = _rq_cameras(result.cameras() @ G)
+    return Upgrade(OK, f"absolute conic eigenvalues {e / e[-1]}", G, Xe, R, t, K)
+
+
+def _degenerate(message: str) -> Upgrade:
+    return Upgrade(DEGENERATE, message, np.eye(4), np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                   np.zeros((0, 3)))
 
 
 def euclidean_from_projective(upgrade: Upgrade, inputs: ProblemInputs, camera: Camera,

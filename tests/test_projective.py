@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from reconstruct.align import align_projective, align_similarity
-from reconstruct.lines import (LineSfmOptions, LineTruth, build_model, flat_start, reconstruct_segments,
-                               segment_problem_inputs, truth_errors)
+from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
+                               reconstruct_segments, segment_problem_inputs, truth_errors)
 from reconstruct.model import dense_jacobian, plus_active
 from reconstruct.projective import (absolute_quadric, camera_matrices, euclidean_from_projective,
                                     projective_from_euclidean, projective_model, reconstruct_projective,
-                                    upgrade_known_calibration)
+                                    upgrade_known_calibration, upgrade_right_angles, vanishing_point)
 from reconstruct.sfm import Camera
 from reconstruct.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
@@ -153,3 +153,54 @@ def test_absolute_quadric_of_transformed_calibrated_cameras():
     np.testing.assert_allclose(Q, expected / np.linalg.norm(expected), atol=1e-9)
     with pytest.raises(ValueError, match=r"\(F, 3, 4\)"):
         absolute_quadric(np.zeros((1, 3, 4)))
+
+
+# -- upgrade with known right angles ---------------------------------------------------------------
+
+#: the cube preset's edges by direction (segments 0-3 along x, 4-7 along y, 8-11 along z) and
+#: the three perpendicular pairs of directions
+CUBE_GROUPS = [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]]
+CUBE_RIGHT_ANGLES = [(0, 1), (1, 2), (0, 2)]
+
+
+def test_vanishing_point_of_parallel_lines():
+    rng = np.random.default_rng(3)
+    direction = np.array([0.3, -0.5, 0.8, 0.0])
+    H4 = rng.normal(size=(4, 4)) + 3 * np.eye(4)         # a projective frame
+    a = np.c_[rng.normal(size=(4, 3)) * 10, np.ones(4)]
+    ends = np.stack([a, a + 7 * direction], axis=1) @ H4.T
+    v = vanishing_point(ends)
+    expected = H4 @ direction
+    # exact data: the common point of the four lines, to rounding
+    assert abs(abs(v @ expected) / np.linalg.norm(expected) - 1) < 1e-12
+    with pytest.raises(ValueError, match=r"\(k, 2, 4\)"):
+        vanishing_point(ends[:1])
+
+
+def test_right_angle_upgrade_is_exact_up_to_similarity_with_a_wrong_camera():
+    segs, truth = cube_lines()
+    cam = truth_camera(truth)
+    # the normalising camera is wrong (f 30 % long, principal point 25 px off): only the square
+    # pixels and the cube's right angles are known
+    guess = Camera(1.3 * cam.f_px, (cam.pp[0] + 20, cam.pp[1] - 15), cam.q_cam_table, cam.t_cam_table)
+    inp = segment_problem_inputs(segs, sigma_px=0.1)
+    pr = reconstruct_projective(inp, guess, max_iterations=60)
+    up = upgrade_right_angles(pr, CUBE_GROUPS, CUBE_RIGHT_ANGLES)
+    assert up.status == "ok", up.message
+    ends = np.asarray(truth["points"])[np.asarray(truth["segments"])]
+    al = align_to_lines(up.points[inp.endpoint_index()], ends[inp.segment_ids])
+    # zero noise: the structure is the cube's up to a similarity (measured 1.5e-8, side 100) and
+    # the intrinsics come back (measured 1e-10 relative), up to the projective solve's tolerance
+    assert al.rms_lines < 1e-4
+    f = up.K[:, 0, 0] * guess.f_px
+    pp = up.K[:, :2, 2] * guess.f_px + np.asarray(guess.pp)
+    assert np.max(np.abs(f / cam.f_px - 1)) < 1e-6 and np.max(np.abs(pp - cam.pp)) < 1e-3
+    # rotations orthonormal
+    assert np.max(np.abs(np.einsum("jab,jcb->jac", up.R_cam_obj, up.R_cam_obj) - np.eye(3))) < 1e-9
+    # right angles alone fix only 3 of the absolute conic's 5 degrees of freedom on a cube
+    alone = upgrade_right_angles(pr, CUBE_GROUPS, CUBE_RIGHT_ANGLES, square_pixels=False)
+    assert alone.status == "degenerate" and "5 needed" in alone.message
+    with pytest.raises(ValueError, match="at least 3 parallel groups"):
+        upgrade_right_angles(pr, CUBE_GROUPS[:2], CUBE_RIGHT_ANGLES)
+    with pytest.raises(ValueError, match="not in the reconstruction"):
+        upgrade_right_angles(pr, CUBE_GROUPS + [[40, 41]], CUBE_RIGHT_ANGLES)
