@@ -128,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sigma", type=float, default=1.0, metavar="PX",
                     help="observation standard deviation when the tracks carry none (default 1)")
     ap.add_argument("--no-reject", action="store_true", help="no 3-sigma rejection")
+    ap.add_argument("--loss", choices=("none", "huber", "cauchy"), default="none",
+                    help="robust loss of the point-track solve (default none; docs/reliability.md)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars, no summary line")
     ap.add_argument("--verbose", action="store_true", help="one line per solve stage")
     return ap
@@ -364,7 +366,8 @@ def run(args) -> int:
         true_xyz = truth_for_tracker(tracks, truth, true_xyz)
         report_truth = {k: v for k, v in truth.items() if k != "points"}
     options = SfmOptions(mode=args.mode, refine_camera=refine, sigma_px=args.sigma,
-                         reject_sigma=None if args.no_reject else 3.0, progress=not args.quiet)
+                         reject_sigma=None if args.no_reject else 3.0, loss=args.loss,
+                         progress=not args.quiet)
     start = None
     if args.init != "plane":
         # free motion with the camera refined is solved under P1 in reconstruct.sfm

@@ -39,12 +39,15 @@ from tqdm import tqdm
 from reconstruct.align import align_affine, align_projective, align_similarity
 from reconstruct.engine import SolveOptions, solve
 from reconstruct.engine.api import robust_sigma
+from reconstruct.engine.loss import LOSSES, correction
 from reconstruct.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
 from reconstruct.problem import Params
 from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, rz
 from reconstruct.tracks import Tracks
 
 MODES = ("turntable", "free")
+#: Huber and Cauchy scales (standard deviations) of 95 % asymptotic efficiency under Gaussian noise
+ROBUST_SCALES = {"none": 1.0, "huber": 1.345, "cauchy": 2.3849}
 ANGLE_STARTS = ("auto", "flat", "pairs")
 OK = "ok"
 NO_PARALLAX = "no_parallax"
@@ -183,6 +186,9 @@ class SfmOptions:
     stage_iterations : int, LM iterations per intermediate stage.
     max_iterations : int, LM iterations of the final solve, per robust round.
     reject_sigma : float or None, 3-sigma rejection of the final solve (None: off).
+    loss : {"none", "huber", "cauchy"}, the engine's robust loss, in every stage.
+    loss_scale : float or None, its scale in standard deviations (``SolveOptions.loss_scale``);
+        None takes the scale of 95 % efficiency under Gaussian noise (``ROBUST_SCALES``).
     angle_start : {"auto", "flat", "pairs"}, default "auto"
         The start of the motion. ``flat`` is the paper's (every angle 0, free motion identity
         rotations); ``pairs`` chains the turntable steps estimated from pairs of frames with the
@@ -210,6 +216,8 @@ class SfmOptions:
     stage_iterations: int = 15
     max_iterations: int = 50
     reject_sigma: float | None = 3.0
+    loss: str = "none"
+    loss_scale: float | None = None
     angle_start: str = "auto"
     depth_check: bool = True
     depth_probe_iterations: int = 8
@@ -225,6 +233,11 @@ class SfmOptions:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.projection not in ("p1", "p2"):
             raise ValueError(f"projection must be 'p1' or 'p2', got {self.projection!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.loss_scale is not None and not (isinstance(self.loss_scale, (int, float))
+                                                and 0 < self.loss_scale < float("inf")):
+            raise ValueError(f"loss_scale must be None or a finite number > 0, got {self.loss_scale!r}")
         if self.angle_start not in ANGLE_STARTS:
             raise ValueError(f"angle_start must be one of {ANGLE_STARTS}, got {self.angle_start!r}")
         for name, low in (("batch_max_frames", 3), ("initial_frames", 3), ("stage_iterations", 1),
@@ -240,6 +253,11 @@ class SfmOptions:
         bad = set(self.truth_metrics) - {"similarity", "affine", "projective"}
         if bad:
             raise ValueError(f"truth_metrics must be among similarity, affine, projective, got {sorted(bad)}")
+
+    def solve_options(self, **values) -> SolveOptions:
+        """The engine options of a stage: solver and robust loss from here, the rest from ``values``."""
+        scale = ROBUST_SCALES[self.loss] if self.loss_scale is None else self.loss_scale
+        return SolveOptions(solver=self.solver, loss=self.loss, loss_scale=scale, **values)
 
 
 @dataclass
@@ -888,19 +906,27 @@ def bad_tracks(model: TurntableModel, result, reject_sigma: float) -> np.ndarray
     return np.sqrt(ms) > reject_sigma * sigma
 
 
-def common_cost(model: TurntableModel, a, b) -> tuple[float, float]:
-    """``0.5 |r|^2`` of engine results ``a`` and ``b`` over the observations neither rejected (the
-    costs the engine reports are over each branch's own kept observations, so a branch that
-    rejected more would look better)."""
+def residual_sigma(model: TurntableModel, params: Params, rejected: np.ndarray) -> float:
+    """The noise the residuals show, in units of the stated one: :func:`robust_sigma` of the
+    whitened residual norms of the observations not ``rejected (N,)`` (median-based, so outliers a
+    robust loss kept do not inflate it)."""
+    r = model.evaluate(params, jacobians=False).residuals[~rejected]
+    return robust_sigma(np.sqrt(np.einsum("nk,nk->n", r, r)), model.residual_dim)
+
+
+def common_cost(model: TurntableModel, a, b, options: SolveOptions) -> tuple[float, float]:
+    """The engine's cost ``0.5 sum rho(|r|^2)`` (``options.loss``) of engine results ``a`` and ``b``
+    over the observations neither rejected (the costs the engine reports are over each branch's
+    own kept observations, so a branch that rejected more would look better)."""
     used = ~(a.rejected | b.rejected)
     out = []
     for res in (a, b):
         r = model.evaluate(res.params, jacobians=False).residuals[used]
-        out.append(0.5 * float(np.einsum("nk,nk->", r, r)))
+        out.append(float(np.sum(correction(options.loss, options.loss_scale, r)[0])))
     return out[0], out[1]
 
 
-def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict) -> dict:
+def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, options: SolveOptions) -> dict:
     """Which of the two depth branches (section 10) to keep, and how clearly the data decide.
 
     A branch with every observation in front of the camera beats one with observations behind it
@@ -911,8 +937,9 @@ def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict) ->
     Returns
     -------
     dict: ``reflected`` (bool), ``chi2_gap`` (twice the cost of the discarded branch minus the
-    kept one's, over the kept branch's ``sigma_hat ** 2``: the chi-square difference at the noise
-    the residuals show, not the stated one; > 0 when the kept one fits better), ``behind`` and ``behind_discarded`` (observations
+    kept one's, over the square of the kept branch's :func:`residual_sigma`: the chi-square
+    difference at the noise the residuals show, not the stated one; > 0 when the kept one fits
+    better), ``behind`` and ``behind_discarded`` (observations
     behind the camera), ``gap_rel`` (RMS difference of the two structures after the best similarity,
     over the RMS distance of the kept points from their centroid) and, with truth metrics,
     ``err3d_kept`` / ``err3d_discarded``. None of the numbers when a branch is not usable.
@@ -920,7 +947,7 @@ def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict) ->
     if not (direct.usable and flipped.usable):
         return {"reflected": bool(flipped.usable)}
     behind_d, behind_f = (int(np.sum(~model.in_front(r.params))) for r in (direct, flipped))
-    cost_d, cost_f = common_cost(model, direct, flipped)
+    cost_d, cost_f = common_cost(model, direct, flipped, options)
     if (behind_d == 0) != (behind_f == 0):
         reflected = behind_f == 0
     else:
@@ -928,7 +955,8 @@ def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict) ->
     kept, other = (flipped, direct) if reflected else (direct, flipped)
     X = kept.params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
-    variance = kept.sigma_hat ** 2 if np.isfinite(kept.sigma_hat) and kept.sigma_hat > 0 else 1.0
+    sigma = residual_sigma(model, kept.params, kept.rejected)
+    variance = sigma ** 2 if sigma > 0 else 1.0
     out = {"reflected": bool(reflected),
            "chi2_gap": 2.0 * ((cost_d - cost_f) if reflected else (cost_f - cost_d)) / variance,
            "behind": behind_f if reflected else behind_d,
@@ -968,9 +996,8 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
         metrics = state.metrics(points, truth_points)
 
         def run(start, iterations, reject):
-            res = solve(model, start, SolveOptions(solver=options.solver, max_iterations=iterations,
-                                                   reject_sigma=reject, metrics=metrics,
-                                                   progress=options.progress and final))
+            res = solve(model, start, options.solve_options(max_iterations=iterations, reject_sigma=reject,
+                                                            metrics=metrics, progress=options.progress and final))
             if options.refine_camera and res.usable:
                 res.params = camera_in_front(model, res.params)
             return res
@@ -983,7 +1010,7 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
             if probe.usable:
                 direct = run(probe.params, iterations, reject)
                 flipped = run(reflect_in_depth(model, probe.params), iterations, reject)
-                verdict = reflection_verdict(model, direct, flipped, metrics)
+                verdict = reflection_verdict(model, direct, flipped, metrics, options.solve_options())
                 reflected = verdict["reflected"]
                 res, other = (flipped, direct) if reflected else (direct, flipped)
                 verdict["discarded_iterations"] = int(other.iterations)
@@ -1011,11 +1038,11 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
     return res, history, model, points, obs, verdict
 
 
-def point_sigma_median(model: TurntableModel, params: Params, sigma_hat: float, solver: str) -> float:
+def point_sigma_median(model: TurntableModel, params: Params, sigma: float, solver: str) -> float:
     """Median over the points of ``sqrt(trace C_i)``, ``C_i`` the marginal covariance of point ``i``
     at ``params``, in scene units, at the noise the residuals show (the covariance for the stated
-    noise times ``sigma_hat``, the residuals' own estimate in units of it). ``inf`` when the normal
-    equations are singular (an undetermined structure).
+    noise times ``sigma``, :func:`residual_sigma`). ``inf`` when the normal equations are singular
+    (an undetermined structure).
 
     The information is that of every observation of ``model``, the rejected ones too: they are few,
     and without them a point could lose all its observations and with it the gauge it carries. The
@@ -1027,7 +1054,7 @@ def point_sigma_median(model: TurntableModel, params: Params, sigma_hat: float, 
     if not res.usable or res.covariance is None:
         return float("inf")
     trace = np.trace(res.covariance.points, axis1=1, axis2=2)
-    return float(np.sqrt(np.median(trace)) * sigma_hat)
+    return float(np.sqrt(np.median(trace)) * sigma)
 
 
 BEHIND_CAMERA, AMBIGUOUS, UNCERTAIN = "behind_camera", "ambiguous", "uncertain"
@@ -1208,7 +1235,8 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     if options.refine_camera and m_final.motion == "turntable":
         params = turn_to_convention(m_final, params)
     behind = int(np.sum(~m_final.in_front(params)))
-    point_sigma = point_sigma_median(m_final, params, res.sigma_hat, options.solver)
+    point_sigma = point_sigma_median(m_final, params, residual_sigma(m_final, params, res.rejected),
+                                     options.solver)
     X = params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
     status, why = usability(stages, behind, point_sigma, size)

@@ -322,3 +322,20 @@ def test_usability_names_the_first_reason():
     assert usability([stage(None)], 0, 30.0, 50.0)[0] == "uncertain"
     assert usability([stage(None)], 0, float("inf"), 50.0)[0] == "uncertain"
     assert usability([stage(None)], 0, float("nan"), 50.0)[0] == "ok"     # not computed
+
+
+def test_cauchy_loss_absorbs_track_outliers_without_rejection():
+    tracks, camera, _, P, _ = sim_case(seed=0, noise=0.5, step_deg=4.0)
+    clean = reconstruct(tracks, camera, SfmOptions(sigma_px=0.5, reject_sigma=None), truth_points=P)
+    tracks, camera, _, P, _ = sim_case(seed=0, noise=0.5, step_deg=4.0, outliers=0.1)
+    plain = reconstruct(tracks, camera, SfmOptions(sigma_px=0.5, reject_sigma=None), truth_points=P)
+    robust = reconstruct(tracks, camera, SfmOptions(sigma_px=0.5, reject_sigma=None, loss="cauchy"),
+                         truth_points=P)
+    assert robust.usable, robust.message
+    # measured 1.15x the clean error (1.76) with 10 % outliers of 10-50 px; plain least squares 16x.
+    # 1.4x leaves room for the seed, 5x is far below what the outliers do unweighted
+    assert err3d(robust, P) < 1.4 * err3d(clean, P), (err3d(robust, P), err3d(clean, P))
+    assert err3d(plain, P) > 5 * err3d(clean, P)
+    for bad in (dict(loss="l1"), dict(loss="huber", loss_scale=0.0), dict(loss_scale=float("nan"))):
+        with pytest.raises(ValueError, match="loss"):
+            SfmOptions(**bad).check()
