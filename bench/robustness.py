@@ -143,7 +143,8 @@ def predicted_rms(res, truth: dict, noise_px: float) -> float:
 
 # -- runs -------------------------------------------------------------------------------------------------
 
-def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: bool = True) -> dict:
+def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: bool = True,
+             loss: str = "none") -> dict:
     sim = simulate("object", "szeliski93-sphere", tracks_only=True, seed=seed, size=SPHERE_SIZE,
                    points=SPHERE_POINTS, visibility="normal", noise=scene["noise_px"],
                    dropout=scene["dropout"], outliers=outliers, **rig_overrides(scene))
@@ -154,7 +155,7 @@ def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: b
     camera = Camera(K[0, 0], (K[0, 2], K[1, 2]), tuple(T["q_cam_table"]), tuple(T["t"]),
                     image_size=(WIDTH, HEIGHT), source="truth")
     options = SfmOptions(mode=mode, sigma_px=max(scene["noise_px"], 0.05),
-                         reject_sigma=3.0 if reject else None)
+                         reject_sigma=3.0 if reject else None, loss=loss)
     res = reconstruct(tracks, camera, options, truth_points=np.asarray(T["points"], float))
     reflections = [s["reflection"] for s in res.stages if s.get("reflection")]
     out = {"status": res.status, "message": res.message[:200], "usable": res.usable,
