@@ -185,11 +185,12 @@ def line_frames(A):
 # Householder annihilator H and the noise correlation C
 # ------------------------------------------------------------------------------------------------
 def householder_annihilator(Psi):
-    """Three Householder vectors whose product ``Q^T`` maps ``Psi (N, 3)`` to upper-triangular form;
-    ``H`` is then rows 3.. of ``Q^T``: ``H Psi = 0``, ``H H^T = I``. Applying ``H`` costs O(N)."""
+    """``k`` Householder vectors whose product ``Q^T`` maps ``Psi (N, k)`` to upper-triangular
+    form; ``H`` is then rows k.. of ``Q^T``: ``H Psi = 0``, ``H H^T = I``. Applying ``H`` costs
+    O(N k). ``k = 3`` rotational flows (calibrated), 8 homography flows (section 4)."""
     X = np.array(Psi, dtype=float)
     vs = []
-    for j in range(3):
+    for j in range(X.shape[1]):
         x = X[j:, j]
         v = x.copy()
         v[0] += np.copysign(np.linalg.norm(x), x[0] if x[0] != 0 else 1.0)
@@ -200,17 +201,17 @@ def householder_annihilator(Psi):
 
 
 def apply_H(vs, X):
-    """``H X`` for ``X (N, k)``: ``(N - 3, k)``."""
+    """``H X`` for ``X (N, c)``: ``(N - k, c)`` with ``k = len(vs)``."""
     X = np.array(X, dtype=float)
     for j, v in enumerate(vs):
         X[j:] -= 2 * np.outer(v, v @ X[j:])
-    return X[3:]
+    return X[len(vs):]
 
 
 def apply_Ht(vs, Y):
-    """``H^T Y`` for ``Y (N - 3, k)``: ``(N, k)``."""
-    X = np.concatenate([np.zeros((3, Y.shape[1])), Y])
-    for j in (2, 1, 0):
+    """``H^T Y`` for ``Y (N - k, c)``: ``(N, c)``."""
+    X = np.concatenate([np.zeros((len(vs), Y.shape[1])), Y])
+    for j in range(len(vs) - 1, -1, -1):
         v = vs[j]
         X[j:] -= 2 * np.outer(v, v @ X[j:])
     return X
@@ -339,9 +340,10 @@ def _translational_flows(q0, A0, zeta, B, w_up, w_lo):
 def _motion_constraints(E, q0, A0, kappa):
     """Linear constraints on ``Theta = (theta_x, theta_y, theta_z)``, ``theta_a = (U_a; Omega_a)``,
     left after eliminating ``1/Q_z`` and ``B`` from eq. (10) with ``Phi_z`` scaled by
-    ``1/kappa``; ``E = [H^T S, Psi]`` (N_tot, 6). Returns (k, 18)."""
+    ``1/kappa``; ``E = [H^T S, Psi]`` (N_tot, c), ``c = 6`` (or 11 with the 8 homography flows
+    of section 4). Returns (k, 3 c)."""
     m, n_l = len(q0), len(A0)
-    Z = np.zeros((m, 6))
+    Z = np.zeros((m, E.shape[1]))
     Ex, Ey = E[:m], E[m:2 * m]
     x, y = q0[:, :1] / kappa, q0[:, 1:] / kappa
     rows = [np.hstack([Ey, Z, Z]),            # Phi_x at y-entries is 0
@@ -459,8 +461,8 @@ def factor_shift_matrix(D, Psi):
     ----------
     D : (n_images - 1, N_tot) array
         Shift matrix (its columns weighted by the data weights).
-    Psi : (N_tot, 3) array
-        Total rotational flows, same weights.
+    Psi : (N_tot, c) array
+        Total rotational flows, same weights (c = 3; the 8 homography flows in section 4).
 
     Returns
     -------
@@ -470,11 +472,11 @@ def factor_shift_matrix(D, Psi):
         ``C^(-1/2) D H^T``.
     sig : (k,) array
         Singular values of ``D_CH``.
-    E : (N_tot, 6) array
+    E : (N_tot, 3 + c) array
         ``[H^T S^(3), Psi]``: eq. (10) reads ``Phi = E Theta`` with ``Theta = (U; Omega)``.
     """
-    if D.ndim != 2 or Psi.shape != (D.shape[1], 3):
-        raise ValueError(f"expected D (k, N) and Psi (N, 3), got {D.shape} and {Psi.shape}")
+    if D.ndim != 2 or Psi.ndim != 2 or Psi.shape[0] != D.shape[1]:
+        raise ValueError(f"expected D (k, N) and Psi (N, c), got {D.shape} and {Psi.shape}")
     vs = householder_annihilator(Psi)
     D_CH = c_inverse_sqrt(len(D)) @ apply_H(vs, D.T).T
     _, sig, Vt = np.linalg.svd(D_CH, full_matrices=False)
@@ -502,15 +504,15 @@ def motion_from_flows(D, D_CH, vs, Phi, Psi):
     Parameters
     ----------
     D : (n_images - 1, N_tot) array; D_CH : (n_images - 1, N_tot - 3) array; vs : ``H``
-    Phi, Psi : (N_tot, 3) arrays
-        Translational flows of the recovered structure, rotational flows.
+    Phi, Psi : (N_tot, 3), (N_tot, c) arrays
+        Translational flows of the recovered structure, rotational (or homography) flows.
 
     Returns
     -------
     T : (n_images, 3) array
         Camera centres with ``T[0] = 0``, scaled to ``mean_i |T_i|^2 = 1``.
-    omega : (n_images, 3) array
-        Residual rotation vectors, ``omega[0] = 0``.
+    omega : (n_images, c) array
+        Residual rotation vectors (homography changes), ``omega[0] = 0``.
     scale : float
         The factor that multiplies the structure behind ``Phi`` into the same global scale.
     """
@@ -518,7 +520,8 @@ def motion_from_flows(D, D_CH, vs, Phi, Psi):
     T_rows = c_sqrt(len(D)) @ D_CH @ HPhi @ np.linalg.inv(HPhi.T @ HPhi)
     omega = np.linalg.lstsq(Psi, (D - T_rows @ Phi.T).T, rcond=None)[0].T
     scale = float(np.sqrt(np.mean(np.sum(T_rows ** 2, -1))))
-    return (np.vstack([np.zeros(3), T_rows / scale]), np.vstack([np.zeros(3), omega]), scale)
+    return (np.vstack([np.zeros(3), T_rows / scale]),
+            np.vstack([np.zeros(Psi.shape[1]), omega]), scale)
 
 
 def noise_from_singular_values(sig, n_rows, n_cols):
