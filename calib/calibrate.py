@@ -141,8 +141,9 @@ class CalibrationOptions:
         if not (np.isfinite(self.bias_tolerance_px) and self.bias_tolerance_px > 0):
             raise ValueError(f"bias_tolerance_px must be > 0, got {self.bias_tolerance_px!r}")
         if self.estimate_pp and self.motion == "turntable":
-            raise ValueError("estimate_pp needs motion 'free': on a turntable the flat grid stays "
-                             "parallel to itself and the principal point is not observable")
+            raise ValueError("the principal point can be estimated only with free motion (a "
+                             "hand-held grid): on a turntable the flat grid stays parallel to itself "
+                             "and the principal point is not observable")
         if self.f_init_px is not None and not (np.isfinite(self.f_init_px) and self.f_init_px > 0):
             raise ValueError(f"f_init_px must be None or a focal length > 0 px, got {self.f_init_px!r}")
         if self.pp_px is not None and (np.shape(self.pp_px) != (2,)

@@ -15,6 +15,7 @@ from pathlib import Path
 from calib.calibrate import DISTORTIONS, MOTIONS, PROJECTIONS, CalibrationOptions, calibrate, observe_images
 from calib.io import commit, discard, list_images, read_images, stage_json, stage_opencv_yaml
 from calib.target import DotGrid, parse_grid, parse_length_mm
+from reconstruct.engine.loss import LOSSES
 from reconstruct.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
 
 PROG = "calibrate-camera"
@@ -62,6 +63,34 @@ def _positive(text):
     return v
 
 
+def _count(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return v
+
+
+#: options whose value carries a unit, so that a negative one ("-1mm") is no number to argparse
+LENGTH_OPTIONS = ("--pitch", "--dot-diameter")
+
+
+def attach_negative_lengths(argv) -> list:
+    """``argv`` with ``--pitch -1mm`` written ``--pitch=-1mm``: argparse takes a separate
+    ``-1mm`` for an unknown option ("expected one argument"); attached, the value reaches the
+    length parser and its message ("must be > 0")."""
+    out = []
+    for token in argv:
+        if out and out[-1] in LENGTH_OPTIONS and len(token) > 1 and token[0] == "-" \
+                and (token[1].isdigit() or token[1] == "."):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = OneLineParser(prog=PROG, description=(
         "Calibrate a camera from images of a planar dot grid on a turntable (Szeliski & Kang 1993, "
@@ -86,12 +115,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="radial distortion coefficients to estimate (default none)")
     ap.add_argument("--no-bias-correction", action="store_true",
                     help="do not correct the eccentricity bias of the dot centres")
-    ap.add_argument("--min-frames", type=int, default=3, metavar="N",
+    ap.add_argument("--min-frames", type=_count, default=3, metavar="N",
                     help="fewer frames with the grid found is an error (default 3)")
     ap.add_argument("--dot-radius-px", type=_positive, nargs=2, default=(2.0, 40.0),
                     metavar=("LO", "HI"), help="dot radii to look for, pixels (default 2 40)")
     ap.add_argument("--f-init", type=_positive, metavar="PX",
                     help="start focal length, pixels (default: from the homographies)")
+    ap.add_argument("--loss", choices=LOSSES, default="none",
+                    help="robust loss of the solves (default none: least squares with the 3-sigma "
+                         "rejection only)")
+    ap.add_argument("--loss-scale", type=_positive, default=1.0, metavar="PX",
+                    help="residual at which the robust loss bends, pixels (default 1)")
     ap.add_argument("--opencv-yaml", metavar="FILE", help="also write an OpenCV FileStorage YAML")
     ap.add_argument("--report", metavar="DIR", help="also write an HTML report folder")
     ap.add_argument("--truth", metavar="FILE",
@@ -130,8 +164,12 @@ def run(args) -> int:
     options = CalibrationOptions(projection=args.projection, motion=args.motion,
                                  estimate_pp=args.estimate_pp, distortion=args.distortion,
                                  correct_bias=not args.no_bias_correction,
-                                 min_frames=args.min_frames, f_init_px=args.f_init)
+                                 min_frames=args.min_frames, f_init_px=args.f_init, loss=args.loss,
+                                 loss_scale_px=args.loss_scale)
     options.check()  # before any image is read
+    lo, hi = args.dot_radius_px
+    if lo > hi:
+        raise ValueError(f"--dot-radius-px LO HI: the smallest radius comes first, got {lo:g} {hi:g}")
     rows, cols = args.grid
     target = DotGrid(rows, cols, args.pitch, args.dot_diameter or 0.5 * args.pitch)
     paths = list_images(args.images_dir)
@@ -186,7 +224,8 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    return guarded_main(PROG, build_parser, run, argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return guarded_main(PROG, build_parser, run, attach_negative_lengths(argv))
 
 
 if __name__ == "__main__":
