@@ -361,37 +361,45 @@ OUTLIER_SCENES = {
 }
 
 
+#: the calibration's corruptions: keyword of run_calibration per kind (docs/reliability.md)
+CALIBRATION_OUTLIERS = {"swapped labels": "swaps", "spurious labels": "spurious",
+                        "spurious blobs": "blobs"}
+#: (3-sigma rejection, robust loss) pairs measured per workflow
+DEFENCES = {"turntable": ((True, "none"), (False, "none"), (False, "cauchy"), (True, "cauchy")),
+            "calibration": ((True, "none"), (False, "none"), (False, "cauchy"), (True, "cauchy"))}
+
+
 def outliers(args) -> None:
     rows = []
-    for workflow in ("turntable", "calibration"):
+    for workflow in args.workflows:
         scene = OUTLIER_SCENES[workflow]
-        kinds = ("tracks",) if workflow == "turntable" else ("swapped labels", "spurious blobs")
+        kinds = ("tracks",) if workflow == "turntable" else tuple(CALIBRATION_OUTLIERS)
         for kind in kinds:
             for frac in OUTLIER_FRACTIONS:
-                for reject in (True, False):
+                for reject, loss in DEFENCES[workflow]:
                     for seed in range(args.seeds):
                         t0 = time.process_time()
                         if workflow == "turntable":
-                            out = run_scan(scene, seed, "turntable", outliers=frac, reject=reject)
+                            out = run_scan(scene, seed, "turntable", outliers=frac, reject=reject, loss=loss)
                         else:
-                            out = run_calibration(scene, seed, swaps=frac if kind == "swapped labels" else 0.0,
-                                                  spurious=frac if kind == "spurious blobs" else 0.0,
-                                                  reject=reject)
+                            out = run_calibration(scene, seed, reject=reject, loss=loss,
+                                                  **{CALIBRATION_OUTLIERS[kind]: frac})
                         out["cpu_s"] = time.process_time() - t0
                         rows.append({"workflow": workflow, "kind": kind, "fraction": frac, "reject": reject,
-                                     "seed": seed, "result": out})
+                                     "loss": loss, "seed": seed, "result": out})
                         print(f"{workflow} {kind} {frac:.2f} reject={reject} seed {seed}: "
                               f"{out.get('err3d', out.get('errors'))}", file=sys.stderr)
                 Path(args.json).write_text(json.dumps({"rows": rows, "scenes": OUTLIER_SCENES}, default=float))
 
 
 def outlier_groups(data) -> dict:
-    """``{(workflow, kind, reject): {fraction: (usable, n, error, error / clean)}}``: the error is
+    """``{(workflow, kind, reject, loss): {fraction: (usable, n, error, error / clean)}}``: the error is
     the RMS over the seeds (scan: 3D RMS after similarity; calibration: the errors of f, tilt and
     distance in units of the clean case's mean standard deviations)."""
     groups = {}
     for r in data["rows"]:
-        groups.setdefault((r["workflow"], r["kind"], r["reject"]), {}).setdefault(r["fraction"], []).append(r)
+        key = (r["workflow"], r["kind"], r["reject"], r.get("loss", "none"))
+        groups.setdefault(key, {}).setdefault(r["fraction"], []).append(r)
     out = {}
     for key, by_frac in groups.items():
         usable_clean = [x["result"] for x in by_frac.get(0.0, []) if x["result"]["usable"]]
@@ -410,13 +418,13 @@ def outlier_groups(data) -> dict:
 
 
 def outlier_table(data) -> str:
-    lines = ["| workflow | outliers | fraction | 3σ rejection | usable | error | × clean |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
-    for (workflow, kind, reject), rows in outlier_groups(data).items():
+    lines = ["| workflow | outliers | fraction | 3σ rejection | robust loss | usable | error | × clean |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (workflow, kind, reject, loss), rows in outlier_groups(data).items():
         unit = " σ" if workflow == "calibration" else ""
         for frac, (usable, n, m, rel) in rows.items():
             lines.append(f"| {workflow} | {kind} | {100 * frac:.0f} % | {'yes' if reject else 'no'} | "
-                         f"{usable}/{n} | {m:.3g}{unit} | {rel:.2f} |")
+                         f"{loss} | {usable}/{n} | {m:.3g}{unit} | {rel:.2f} |")
     return "\n".join(lines)
 
 
@@ -425,10 +433,11 @@ def outlier_figure(data, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for (workflow, kind, reject), rows in outlier_groups(data).items():
+    for (workflow, kind, reject, loss), rows in outlier_groups(data).items():
         fr = [100 * f for f in rows]
         ax.plot(fr, [v[3] for v in rows.values()], marker="o", ls="-" if reject else ":",
-                label=f"{workflow}, {kind}, {'3σ rejection' if reject else 'no rejection'}")
+                label=f"{workflow}, {kind}, {'3σ rejection' if reject else 'no rejection'}"
+                      + ("" if loss == "none" else f", {loss} loss"))
     ax.axhline(1.2, color="grey", lw=1, ls="--")
     ax.set_yscale("log")
     ax.set_xlabel("gross outliers, % of observations")
@@ -557,6 +566,7 @@ def main(argv=None) -> int:
     e.add_argument("--json", default="/tmp/robustness_envelope.json")
     o = sub.add_parser("outliers", help="gross outliers in tracks and dot detections")
     o.add_argument("--seeds", type=int, default=5)
+    o.add_argument("--workflows", nargs="+", choices=tuple(OUTLIER_SCENES), default=list(OUTLIER_SCENES))
     o.add_argument("--json", default="/tmp/robustness_outliers.json")
     r = sub.add_parser("report", help="markdown tables and figures from the JSON files")
     r.add_argument("--envelope")
