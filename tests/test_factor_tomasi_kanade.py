@@ -106,13 +106,92 @@ def test_bad_shapes_raise(shape):
         tomasi_kanade(np.zeros(shape))
 
 
-def test_nan_raises_and_bad_camera_raises():
+def test_half_missing_inf_and_bad_camera_raise():
     uv, _, _ = orthographic_scene(5)
     uv[0, 0, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN in both u and v"):
+        affine_factorization(uv)
+    uv[0, 0, 0] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
         affine_factorization(uv)
     with pytest.raises(ValueError, match="camera"):
         tomasi_kanade(uv, camera="perspective")
+
+
+# -- missing points ----------------------------------------------------------------------------------
+
+def with_missing(uv, seen):
+    return np.where(seen[..., None], uv, np.nan)
+
+
+def random_visibility(seed, n_views, n_points, missing):
+    """Each observation dropped with probability ``missing``; points left in < 2 views kept."""
+    seen = np.random.default_rng(seed).uniform(size=(n_views, n_points)) >= missing
+    seen[:, seen.sum(axis=0) < 2] = True
+    return seen
+
+
+def band_visibility(n_views, n_points, width):
+    """Each point seen in ``width`` consecutive views, as a point on a turning object is; the
+    first views of the bands spread evenly over the sequence."""
+    start = np.arange(n_points) * (n_views - width + 1) // n_points
+    f = np.arange(n_views)[:, None]
+    return (f >= start) & (f < start + width)
+
+
+@pytest.mark.parametrize("kind", ["random 50 %", "bands of 6 of 16 views"])
+def test_missing_points_noise_free_structure_is_exact(kind):
+    n_views = 10 if kind.startswith("random") else 16
+    uv, X, R = orthographic_scene(30, n_views=n_views, n_points=60)
+    seen = (random_visibility(30, n_views, 60, 0.5) if kind.startswith("random")
+            else band_visibility(n_views, 60, 6))
+    assert 1 - seen.mean() > 0.4  # the case misses 44 % (random) and 62.5 % (bands)
+    res = tomasi_kanade(with_missing(uv, seen))
+    assert res.status == "ok" and res.alternations > 0, res.message
+    # the alternation stops when no fitted point moves by 1e-12 of the ~100 px image spread:
+    # 1e-8 of an object of size 100 is far above that and far below any noise
+    assert align_similarity(res.points, X, allow_reflection=True).rms < 1e-8
+    rel_true = R @ R[0].T
+    mirror = np.diag([1.0, 1.0, -1.0])
+    err = min(np.abs(res.R_cam_world - rel_true).max(),
+              np.abs(mirror @ res.R_cam_world @ mirror - rel_true).max())
+    assert err < 1e-9  # as above, for unit rotation entries
+    assert res.rms_residual_px < 1e-9
+
+
+def test_missing_points_error_grows_smoothly_with_the_missing_fraction():
+    fractions = [0.0, 0.2, 0.4, 0.6]
+    err, sig_hat = [], []
+    for missing in fractions:
+        e, s = [], []
+        for seed in range(5):
+            uv, X, _ = orthographic_scene(40 + seed, n_views=10, n_points=50, sigma=1.0)
+            res = tomasi_kanade(with_missing(uv, random_visibility(seed, 10, 50, missing)))
+            assert res.status == "ok", res.message
+            e.append(align_similarity(res.points, X, allow_reflection=True).rms)
+            s.append(res.sigma_px)
+        err.append(np.mean(e))
+        sig_hat.append(np.mean(s))
+    err = np.array(err)
+    # the residual keeps returning the injected 1 px once the 8 F + 3 P - 12 fitted degrees of
+    # freedom are removed from the observed ones (fewer: ~300 at 60 % missing, so within 6 %)
+    np.testing.assert_allclose(sig_hat, 1.0, atol=0.06)
+    # fewer observations, larger error: it grows at every step (measured 0.92, 1.08, 1.43, 2.0 px),
+    # smoothly: never more than 1.6x per step of 20 %, and within 2.5x of the complete-data error
+    assert np.all(np.diff(err) > 0) and np.all(err[1:] / err[:-1] < 1.6), err
+    assert err[-1] < 2.5 * err[0], err
+
+
+def test_missing_points_need_four_per_view_and_two_views_per_point():
+    uv, _, _ = orthographic_scene(6, n_views=5, n_points=10)
+    seen = np.ones((5, 10), bool)
+    seen[2, :7] = False
+    with pytest.raises(ValueError, match="view 2 sees 3"):
+        tomasi_kanade(with_missing(uv, seen))
+    seen = np.ones((5, 10), bool)
+    seen[1:, 4] = False
+    with pytest.raises(ValueError, match="point 4 is seen in 1"):
+        tomasi_kanade(with_missing(uv, seen))
 
 
 REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"

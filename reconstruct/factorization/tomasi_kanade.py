@@ -10,7 +10,12 @@ then find the symmetric positive-definite ``L = Q Q^T`` for which the rows of ``
 camera's orthonormality constraints (metric upgrade), and finally fix the gauge so that the first
 camera's rotation is the identity.
 
-Missing observations are out of scope: every point must be seen in every view.
+Missing observations (a point not seen in some views, ``NaN`` in ``uv``): the rank-3 fit is then
+made on the observed entries only, with the translations as unknowns (the image centroids are not
+known), by alternating least squares (cameras given points, points given cameras), started from
+Tomasi & Kanade's own remedy for occlusions: factorise a complete sub-block, then grow it, each new
+view's camera from 4 known points, each new point from 2 known views. Each view needs 4 points,
+each point 2 views.
 
 The metric upgrade (:func:`metric_upgrade`) is shared with the Quan--Kanade line factorisation.
 """
@@ -27,6 +32,12 @@ from scipy.optimize import least_squares
 # non-degenerate scene with pixel-level noise.
 _RANK_TOL = 1e-9
 
+# Alternation with missing data: stop when no fitted image point moves by more than this fraction
+# of the image spread in an iteration (1e-12 of ~100 px: far below any noise, and above the
+# round-off floor of ~1e-14 px the iteration reaches on exact data)
+_ALTERNATION_TOL = 1e-12
+MAX_ALTERNATIONS = 5000
+
 # Relative eigenvalue under which the linear estimate of L = Q Q^T is treated as not positive
 # definite: a smaller eigenvalue would give a Q whose inverse amplifies round-off by > 1e6.
 _PD_TOL = 1e-12
@@ -41,7 +52,8 @@ class TomasiKanadeResult:
     status : str
         ``"ok"``; ``"upgrade_clipped"`` if the linear estimate of ``Q Q^T`` was not positive
         definite and was replaced by the nearest positive-definite solution of the same constraints;
-        ``"degenerate"`` if the tracks have rank < 3 (planar scene or one view direction) or the
+        ``"not_converged"`` if the alternation over missing points stopped at its iteration limit
+        (usable, less accurate); ``"degenerate"`` if the tracks have rank < 3 (planar scene or one view direction) or the
         views do not fix the metric upgrade (e.g. only two views). Arrays are then still filled
         but must not be trusted.
     message : str
@@ -63,12 +75,14 @@ class TomasiKanadeResult:
         Upgraded camera rows ``s_f R_f[:2]`` before orthonormalisation, so that
         ``uv ~ M_metric @ points + t_image`` reproduces the rank-3 fit exactly.
     singular_values : (min(2F, P),) array
-        Singular values of the centred measurement matrix.
+        Singular values of the centred measurement matrix (missing entries from the fit).
     rms_residual_px : float
-        RMS of the rank-3 residual over all image coordinates, pixels.
+        RMS of the rank-3 residual over all observed image coordinates, pixels.
     sigma_px : float
         Noise standard deviation estimated from the rank-3 residual with the degrees of freedom
         of the fit removed, pixels (nan if there are none left).
+    alternations : int
+        Iterations of :func:`alternate` (0: complete tracks, one SVD).
     """
 
     status: str
@@ -82,10 +96,15 @@ class TomasiKanadeResult:
     singular_values: np.ndarray
     rms_residual_px: float
     sigma_px: float
+    alternations: int = 0
 
 
-def check_tracks(uv, min_views=2, min_points=4):
-    """Validate point tracks ``uv`` of shape ``(n_views, n_points, 2)`` and return them as float."""
+def check_tracks(uv, min_views=2, min_points=4, allow_missing=False):
+    """Validate point tracks ``uv`` of shape ``(n_views, n_points, 2)`` and return them as float.
+
+    With ``allow_missing`` a point missing from a view is ``NaN`` in both coordinates; every view
+    must then see at least ``min_points`` points and every point be seen in at least 2 views.
+    """
     uv = np.asarray(uv, dtype=float)
     if uv.ndim != 3 or uv.shape[2] != 2:
         raise ValueError(f"expected point tracks of shape (n_views, n_points, 2), got {uv.shape}")
@@ -93,42 +112,206 @@ def check_tracks(uv, min_views=2, min_points=4):
         raise ValueError(f"expected tracks (n_views, n_points, 2) with n_views >= {min_views} and "
                          f"n_points >= {min_points}, got "
                          f"{uv.shape[0]} views and {uv.shape[1]} points")
-    if not np.all(np.isfinite(uv)):
-        raise ValueError("point tracks contain NaN or inf (missing data is not supported)")
+    nan = np.isnan(uv)
+    if np.any(np.isinf(uv)) or (nan.any() and not allow_missing):
+        raise ValueError("point tracks contain NaN or inf (missing points: NaN, with "
+                         "allow_missing=True)")
+    if not nan.any():
+        return uv
+    if np.any(nan[..., 0] != nan[..., 1]):
+        raise ValueError("a missing observation must be NaN in both u and v")
+    seen = ~nan[..., 0]
+    per_view, per_point = seen.sum(axis=1), seen.sum(axis=0)
+    if per_view.min() < min_points:
+        f = int(np.argmin(per_view))
+        raise ValueError(f"every view must see >= {min_points} points; view {f} sees "
+                         f"{per_view[f]}")
+    if per_point.min() < 2:
+        p = int(np.argmin(per_point))
+        raise ValueError(f"every point must be seen in >= 2 views; point {p} is seen in "
+                         f"{per_point[p]}")
     return uv
 
 
-def affine_factorization(uv):
-    """Rank-3 affine factorisation of complete point tracks.
+def _stack_rows(uv):
+    """``(n_views, n_points, 2)`` -> the ``2F x P`` measurement matrix (u and v rows per view)."""
+    return uv.transpose(0, 2, 1).reshape(2 * uv.shape[0], uv.shape[1])
+
+
+def _whiten(X):
+    """``X (P, 3)`` centred, with identity covariance: an affine change of the free gauge that
+    keeps the alternation's normal equations well conditioned."""
+    X = X - X.mean(axis=0)
+    return X @ np.linalg.inv(np.linalg.cholesky(X.T @ X / len(X))).T
+
+
+def cameras_given_points(X, uv, seen):
+    """Least-squares affine cameras ``uv ~ M_f X + t_f`` over each view's observed points.
+
+    Parameters
+    ----------
+    X : (n_points, 3) array
+    uv : (n_views, n_points, 2) array, pixels (values where not ``seen`` are ignored).
+    seen : (n_views, n_points) bool array
+
+    Returns
+    -------
+    M : (n_views, 2, 3) array, t : (n_views, 2) array, pixels.
+    """
+    w = seen.astype(float)
+    Xh = np.column_stack([X, np.ones(len(X))])
+    A = np.einsum("fp,pi,pj->fij", w, Xh, Xh)
+    B = np.einsum("fp,pi,fpk->fik", w, Xh, np.where(seen[..., None], uv, 0.0))
+    C = np.linalg.solve(A, B)  # (n_views, 4, 2) = [M^T; t^T]
+    return C[:, :3].transpose(0, 2, 1), C[:, 3]
+
+
+def points_given_cameras(M, t, uv, seen):
+    """Least-squares points ``X_p`` from the views that observe them (shapes as in
+    :func:`cameras_given_points`); returns ``(n_points, 3)``."""
+    w = seen.astype(float)
+    centred = np.where(seen[..., None], uv - t[:, None], 0.0)
+    A = np.einsum("fp,fki,fkj->pij", w, M, M)
+    B = np.einsum("fp,fki,fpk->pi", w, M, centred)
+    return np.linalg.solve(A, B[..., None])[..., 0]
+
+
+def _complete_block(seen, min_points=6):
+    """Views and points of a complete sub-block: the view seeing most points, then greedily the
+    view that keeps most of the common points, while at least ``min_points`` stay common."""
+    views = [int(np.argmax(seen.sum(axis=1)))]
+    common = seen[views[0]].copy()
+    while len(views) < len(seen):
+        shared = (seen & common).sum(axis=1)
+        shared[views] = -1
+        f = int(np.argmax(shared))
+        if shared[f] < min_points:
+            break
+        views.append(f)
+        common &= seen[f]
+    return views, np.flatnonzero(common)
+
+
+def sequential_start(uv, seen):
+    """Structure for the alternation, grown as Tomasi & Kanade propose for occlusions.
+
+    An SVD factorisation of a complete sub-block (:func:`_complete_block`) gives its points; then,
+    in turn, every view seeing 4 of the points known so far gets its camera from them, and every
+    point seen by 2 of the cameras known so far is triangulated. Exact for exact data.
+
+    Returns
+    -------
+    X : (n_points, 3) array, or None when the sub-block has fewer than 2 views or the growth stops
+        before every point and view is reached (the views do not chain).
+    """
+    views, points = _complete_block(seen)
+    if len(views) < 2:
+        return None
+    block = uv[views][:, points]
+    W = _stack_rows(block - block.mean(axis=1, keepdims=True))
+    X = np.zeros((seen.shape[1], 3))
+    X[points] = np.linalg.svd(W, full_matrices=False)[2][:3].T
+    known_p = np.zeros(seen.shape[1], bool)
+    known_p[points] = True
+    M, t = np.zeros((len(seen), 2, 3)), np.zeros((len(seen), 2))
+    while True:
+        known_f = (seen & known_p).sum(axis=1) >= 4
+        M[known_f], t[known_f] = cameras_given_points(X, uv[known_f], (seen & known_p)[known_f])
+        new_p = ~known_p & ((seen & known_f[:, None]).sum(axis=0) >= 2)
+        if not new_p.any():
+            break
+        X[new_p] = points_given_cameras(M, t, uv[:, new_p], (seen & known_f[:, None])[:, new_p])
+        known_p |= new_p
+    return X if known_p.all() and known_f.all() else None
+
+
+def alternate(uv, seen, max_iterations=MAX_ALTERNATIONS):
+    """Rank-3 affine fit ``uv ~ M_f X_p + t_f`` on the observed entries only.
+
+    Alternates :func:`cameras_given_points` and :func:`points_given_cameras`, started from
+    :func:`sequential_start` (or, when the views do not chain, from the SVD of the centred matrix
+    with each missing entry set to its view's mean); stops when the fitted image points move by
+    less than ``_ALTERNATION_TOL`` of the image spread in an iteration.
 
     Parameters
     ----------
     uv : (n_views, n_points, 2) array
-        Image points, pixels; every point in every view.
+        Pixels; entries not ``seen`` are ignored.
+    seen : (n_views, n_points) bool array
+    max_iterations : int
 
     Returns
     -------
     M : (n_views, 2, 3) array
-        Affine camera rows (``U_3 Sigma_3^(1/2)``).
+    t : (n_views, 2) array
+        Image of the structure's centroid, pixels.
     X : (n_points, 3) array
-        Affine structure (``Sigma_3^(1/2) V_3^T``, transposed), centred.
-    t_image : (n_views, 2) array
-        Per-view centroids, pixels.
-    singular_values : (min(2F, P),) array
-    residual : (n_views, n_points, 2) array
-        ``uv - (M X + t)``, pixels.
+        Centred affine structure.
+    iterations : int
+    converged : bool
     """
-    uv = check_tracks(uv)
-    n_views, n_points, _ = uv.shape
-    t_image = uv.mean(axis=1)
-    W = (uv - t_image[:, None, :]).transpose(0, 2, 1).reshape(2 * n_views, n_points)
-    U, sig, Vt = np.linalg.svd(W, full_matrices=False)
-    root = np.sqrt(sig[:3])
-    M = (U[:, :3] * root).reshape(n_views, 2, 3)
-    X = (root[:, None] * Vt[:3]).T
-    fit = (U[:, :3] * sig[:3]) @ Vt[:3]
-    residual = (W - fit).reshape(n_views, 2, n_points).transpose(0, 2, 1)
-    return M, X, t_image, sig, residual
+    w = seen[..., None]
+    mean = np.sum(np.where(w, uv, 0.0), axis=1) / seen.sum(axis=1)[:, None]
+    filled = np.where(w, uv, mean[:, None])
+    X = sequential_start(uv, seen)
+    if X is None:
+        X = np.linalg.svd(_stack_rows(filled - mean[:, None]), full_matrices=False)[2][:3].T
+    spread = np.sqrt(np.mean(np.sum((filled - mean[:, None]) ** 2, axis=-1)[seen]))
+    fit_prev, converged = filled, False
+    for it in range(1, max_iterations + 1):
+        M, t = cameras_given_points(_whiten(X), uv, seen)
+        X = points_given_cameras(M, t, uv, seen)
+        fit = np.einsum("fij,pj->fpi", M, X) + t[:, None]
+        if np.abs(fit - fit_prev)[seen].max() < _ALTERNATION_TOL * spread:
+            converged = True
+            break
+        fit_prev = fit
+    c = X.mean(axis=0)
+    return M, t + M @ c, X - c, it, converged
+
+
+def affine_factorization(uv):
+    """Rank-3 affine factorisation of point tracks, complete or with missing points.
+
+    Parameters
+    ----------
+    uv : (n_views, n_points, 2) array
+        Image points, pixels; ``NaN`` (both coordinates) where a point is not seen. Complete
+        tracks are factorised by one SVD, partial ones by :func:`alternate`.
+
+    Returns
+    -------
+    M : (n_views, 2, 3) array
+        Affine camera rows (complete tracks: ``U_3 Sigma_3^(1/2)``).
+    X : (n_points, 3) array
+        Affine structure (complete tracks: ``Sigma_3^(1/2) V_3^T``, transposed), centred.
+    t_image : (n_views, 2) array
+        Image of the structure's centroid (complete tracks: each view's centroid), pixels.
+    singular_values : (min(2F, P),) array
+        Of the centred measurement matrix, missing entries taken from the fit.
+    residual : (n_views, n_points, 2) array
+        ``uv - (M X + t)``, pixels; ``NaN`` where not seen.
+    iterations : int
+        Alternations (0 for complete tracks).
+    converged : bool
+        False if the alternation stopped at ``MAX_ALTERNATIONS``.
+    """
+    uv = check_tracks(uv, allow_missing=True)
+    seen = ~np.isnan(uv[..., 0])
+    iterations, converged = 0, True
+    if seen.all():
+        t_image = uv.mean(axis=1)
+        U, sig, Vt = np.linalg.svd(_stack_rows(uv - t_image[:, None, :]), full_matrices=False)
+        root = np.sqrt(sig[:3])
+        M = (U[:, :3] * root).reshape(-1, 2, 3)
+        X = (root[:, None] * Vt[:3]).T
+    else:
+        M, t_image, X, iterations, converged = alternate(uv, seen)
+    fit = np.einsum("fij,pj->fpi", M, X) + t_image[:, None]
+    if not seen.all():
+        sig = np.linalg.svd(_stack_rows(np.where(seen[..., None], uv, fit) - t_image[:, None]),
+                            compute_uv=False)
+    return M, X, t_image, sig, uv - fit, iterations, converged
 
 
 def _sym_from_vec(l):
@@ -273,12 +456,13 @@ def rotations_from_rows(M_metric):
 
 
 def tomasi_kanade(uv, camera="orthographic"):
-    """Metric shape and motion from complete point tracks (Tomasi & Kanade 1992).
+    """Metric shape and motion from point tracks (Tomasi & Kanade 1992).
 
     Parameters
     ----------
     uv : (n_views, n_points, 2) array
-        Image points, pixels, every point seen in every view (missing data is not supported).
+        Image points, pixels; ``NaN`` (both coordinates) where a point is not seen (then every
+        view must see 4 points and every point be seen twice; see :func:`alternate`).
         At least 2 views and 4 points; 3 views are needed to fix the metric upgrade.
     camera : {"orthographic", "weak_perspective"}
         ``"orthographic"``: unit scale, structure in pixels. ``"weak_perspective"``: a free scale
@@ -290,12 +474,14 @@ def tomasi_kanade(uv, camera="orthographic"):
     """
     if camera not in ("orthographic", "weak_perspective"):
         raise ValueError(f"camera must be 'orthographic' or 'weak_perspective', got {camera!r}")
-    M, X, t_image, sig, residual = affine_factorization(uv)
+    M, X, t_image, sig, residual, iterations, converged = affine_factorization(uv)
     n_views, n_points = residual.shape[:2]
-    rss = float(np.sum(residual ** 2))
-    dof = 2 * n_views * (n_points - 1) - 3 * (2 * n_views + n_points - 4)
+    observed = residual[~np.isnan(residual[..., 0])]
+    rss = float(np.sum(observed ** 2))
+    # 8 per affine camera and 3 per point, less the 12 of the affine gauge
+    dof = observed.size - (8 * n_views + 3 * n_points - 12)
     sigma = float(np.sqrt(rss / dof)) if dof > 0 else float("nan")
-    rms = float(np.sqrt(rss / residual.size))
+    rms = float(np.sqrt(rss / observed.size))
     if sig[2] <= _RANK_TOL * sig[0]:
         status, message = "degenerate", ("the tracks have rank < 3: planar scene or a single "
                                          "viewing direction")
@@ -311,7 +497,13 @@ def tomasi_kanade(uv, camera="orthographic"):
     M_metric = M_metric @ R0.T / s0
     R = R @ R0.T
     scale = scale / s0 if camera == "weak_perspective" else np.ones(n_views)
+    if iterations:
+        message += (f"; missing points: rank-3 fit on the observed entries "
+                    f"({observed.size // 2} of {n_views * n_points}), {iterations} alternations")
+    if not converged and status == "ok":
+        status = "not_converged"
+        message += f" (stopped at the limit of {MAX_ALTERNATIONS}, not converged)"
     return TomasiKanadeResult(status=status, message=message, usable=(status != "degenerate"),
                               points=points, R_cam_world=R, scale=scale, t_image=t_image,
                               M_metric=M_metric, singular_values=sig, rms_residual_px=rms,
-                              sigma_px=sigma)
+                              sigma_px=sigma, alternations=iterations)
