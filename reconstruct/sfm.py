@@ -5,21 +5,28 @@
 * **Initialisation** (section 8): every point starts on the constant-depth plane through the object
   origin, back-projected from the frame nearest the middle of the first window; turntable angles
   start at 0, free-motion rotations at the identity and translations at zero. No algebraic
-  initialisation.
+  initialisation. With the camera known and steps above ``PAIRS_MIN_STEP_DEG`` the angles start
+  instead from the steps between pairs of frames (:func:`pair_step_angles`), where the flat start
+  falls into wrong minima.
 * **Modes**: ``turntable`` estimates one angle per frame and the points with the camera known
   (``refine_camera`` also estimates ``q_cam_table``, ``t`` and ``f`` or ``s, eta``, with the
   principal point known); ``free`` estimates a quaternion and a translation per frame (section 8.2),
   ``refine_camera`` then also estimates the focal length (P1).
-* **Incremental scheme** (section 8.1): with more frames than ``SfmOptions.batch_max_frames`` the
-  solve starts on the first ``initial_frames`` frames and grows the window by ``growth`` (a fraction
+* **Incremental scheme** (section 8.1): with more frames than ``SfmOptions.batch_max_frames``, over
+  more than ``INCREMENTAL_MIN_TOTAL_DEG`` when the pair steps tell, the solve starts on the first ``initial_frames`` frames and grows the window by ``growth`` (a fraction
   of its size) per stage; the motion of new frames is extrapolated linearly from the solved ones, and
   points join once they have two observations in the window.
 * **Depth reversal** (section 10): after the first stage and at the end, the structure is reflected
   about the constant-depth plane through the object origin in frame 0's camera, the motion mirrored
-  to match, and the reflection re-solved; it is kept when its cost is lower.
+  to match, and the reflection re-solved; the branch in front of the camera, else the lower cost,
+  is kept (:func:`reflection_verdict`). A first window that cannot tell them apart is solved again
+  as part of the next.
+* **Usable or not** (:func:`usability`): a converged solve is still refused (``behind_camera``,
+  ``ambiguous``, ``uncertain``) when the data do not determine it.
 * **Robustness**: partial tracks; whole tracks whose RMS residual exceeds 3 robust sigma are
   dropped after each stage (:func:`bad_tracks`); the engine's per-observation 3-sigma rejection in
-  the last stage; the per-iteration history with the 3D error against the truth when given.
+  the last stage; optionally the engine's Huber or Cauchy loss (``SfmOptions.loss``); the
+  per-iteration history with the 3D error against the truth when given.
 * **Camera estimated** (``refine_camera``): a negative focal length is mapped to its exact
   mirror twin (:func:`camera_in_front`) and the solution is turned about the axis to the
   ``R_cam_table = Rx(tilt)`` convention (:func:`turn_to_convention`).
@@ -180,7 +187,9 @@ class SfmOptions:
         principal point known; free motion the focal length (P1).
     projection : {"p1", "p2"}, default "p2" (the paper's eq. 6); free motion with ``refine_camera``
         uses P1.
-    batch_max_frames : int, solve all frames at once up to this many frames, else incrementally.
+    batch_max_frames : int, solve all frames at once up to this many frames, or when the frame-pair
+        steps (:func:`pair_step_angles`, computed unless ``angle_start`` is "flat" or "auto" with
+        ``refine_camera``) add up to at most ``INCREMENTAL_MIN_TOTAL_DEG``; else incrementally.
     initial_frames : int, frames in the first window of the incremental scheme (>= 3).
     growth : float, the window grows by ``max(1, round(growth * size))`` frames per stage.
     stage_iterations : int, LM iterations per intermediate stage.
@@ -558,6 +567,10 @@ def scale_component(model: TurntableModel, params: Params) -> int:
 #: which the flat start was measured to converge (docs/reliability.md), and far above the error of a
 #: step estimated from a short baseline
 PAIRS_MIN_STEP_DEG = 5.0
+#: the incremental scheme is for a wide range of views (the paper's section 8.1: more than 60 deg);
+#: over less, the first windows hold a few degrees and may settle on a wrong depth that later stages
+#: keep (measured: free motion, 21 frames over 28 deg, 3D error 38 incremental, 5.2 in one batch)
+INCREMENTAL_MIN_TOTAL_DEG = 60.0
 #: frame pairs sharing fewer tracks give no step estimate (the epipolar search fits one angle; eight
 #: correspondences keep a few wrong ones from deciding it)
 PAIRS_MIN_COMMON = 8
@@ -1177,7 +1190,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     state = _Problem(data, camera, options)
     F = state.n_frames
     sizes = [F]
-    base.angle_start = "flat"
+    base.angle_start, theta = "flat", None
     if start is None and options.angle_start != "flat" and not (
             options.angle_start == "auto" and options.refine_camera):
         theta = pair_step_angles(data, camera)
@@ -1189,7 +1202,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
         check_start(start, state)
         state.params = start.copy()
         state.point_known[:], state.frame_known[:] = True, True
-    elif F > options.batch_max_frames:
+    elif F > options.batch_max_frames and (theta is None or np.degrees(np.ptp(theta)) > INCREMENTAL_MIN_TOTAL_DEG):
         sizes = [min(options.initial_frames, F)]
         while sizes[-1] < F:
             sizes.append(min(F, sizes[-1] + max(1, int(round(options.growth * sizes[-1])))))

@@ -339,3 +339,14 @@ def test_cauchy_loss_absorbs_track_outliers_without_rejection():
     for bad in (dict(loss="l1"), dict(loss="huber", loss_scale=0.0), dict(loss_scale=float("nan"))):
         with pytest.raises(ValueError, match="loss"):
             SfmOptions(**bad).check()
+
+
+@pytest.mark.parametrize("mode", ["turntable", "free"])
+def test_three_sigma_pass_rejects_nothing_of_exact_tracks(mode):
+    # zero noise, stated sigma 1 px: the residuals are rounding (1e-6 px); without the engine's floor
+    # on the noise estimate (1e-2 of the stated sigma) 61 (turntable) and 44 (free) of ~760 exact
+    # observations were rejected
+    tracks, camera, _, P, _ = sim_case(seed=0, noise=0.0, step_deg=4.0)
+    res = reconstruct(tracks, camera, SfmOptions(mode=mode, reject_sigma=3.0), truth_points=P)
+    assert res.usable and res.rejected.sum() == 0
+    assert err3d(res, P) < 1e-3   # as without rejection: rounding and LM tolerances

@@ -65,11 +65,18 @@ def robust_sigma(norms: np.ndarray, k: int) -> float:
     return float(np.median(norms) / median_chi)
 
 
+#: the noise the 3-sigma pass works with is never taken below this fraction of the stated one (the
+#: whitening): on exact data the median residual is rounding (1e-6 px in tracks.csv), and 3 times
+#: that would reject ~1 % of exact observations; a hundredth of the stated sigma is far below the
+#: noise of any detector stated at a sensible sigma, and far above rounding
+REJECTION_SIGMA_FLOOR = 1e-2
+
+
 def rejection(problem: LeastSquaresProblem, x: Params, rejected: np.ndarray, reject_sigma: float) -> np.ndarray:
     """One round of the paper's 3-sigma rejection (section 4.2); returns the new rejected mask (N,).
 
     An observation is an outlier candidate when its whitened residual norm exceeds
-    ``reject_sigma`` times :func:`robust_sigma`. A gross outlier drags its point along in the
+    ``reject_sigma`` times :func:`robust_sigma` (at least ``REJECTION_SIGMA_FLOOR``). A gross outlier drags its point along in the
     least-squares fit, so the point's other observations become candidates too; rejecting them all
     would leave the point underdetermined at its wrong position. So each round rejects only the worst
     new candidate of each estimated point (every candidate when the points are known or absent), and
@@ -77,7 +84,8 @@ def rejection(problem: LeastSquaresProblem, x: Params, rejected: np.ndarray, rej
     """
     r = problem.evaluate(x, jacobians=False).residuals
     norms = np.sqrt(np.einsum("nk,nk->n", r, r))
-    above = norms > reject_sigma * robust_sigma(norms, problem.residual_dim)
+    sigma = max(robust_sigma(norms, problem.residual_dim), REJECTION_SIGMA_FLOOR)
+    above = norms > reject_sigma * sigma
     new = above & ~rejected
     if Layout(problem).points_solved and new.any():
         cand = np.flatnonzero(new)
