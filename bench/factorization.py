@@ -17,10 +17,13 @@ Oliensis--Werman: 11 images (as the Castle sequence), camera centres within +-1.
 reference at depths 8..12 (|T|/Z_min <= 0.26), rotations ~5 degrees, a 0.6 rad field of view,
 Gaussian image noise of 0.5 to 2 px at f = 1000 px. Reported: mean fractional errors of B, of the
 translations and of Z, and the mean rotation error in degrees (global scale fixed on the
-translations), for points only, points + lines and lines only.
+translations), for points only, points + lines and lines only; the same with the bas-relief
+recomputation; the uncalibrated variant (section 4) on the same kind of sequences seen by
+cameras whose focal length changes per image; and the intensity variant (section 3.4) on
+ray-traced image sequences of a textured sphere against motion size and noise.
 
-Usage: ``python bench/factorization.py [--part qk|ow|ow-bas-relief|all] [--trials N]
-[--seed S]``; prints markdown tables.
+Usage: ``python bench/factorization.py [--part qk|ow|ow-bas-relief|ow-direct|ow-projective|all]
+[--trials N] [--seed S]``; prints markdown tables.
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import reconstruct.factorization.oliensis_werman as ow  # noqa: E402
+import reconstruct.factorization.oliensis_werman_direct as owd  # noqa: E402
+import reconstruct.factorization.oliensis_werman_projective as owp  # noqa: E402
 import reconstruct.factorization.quan_kanade as qk  # noqa: E402
 
 PAPER_TABLE_I = {0.5: 0.045, 1.5: 0.061, 2.5: 0.10, 3.5: 0.15, 4.5: 0.20, 5.5: 0.25}
@@ -179,6 +184,95 @@ def run_ow(seed, trials, bas_relief=False):
                   f"{fmt['Z']} | {usable[label]}/{trials} |")
 
 
+def camera_matrices_varying(rng, n_images):
+    """Pixel cameras of focal length 900..1100 px (aspect 1.02, principal point (320, 240)),
+    one per image: the uncalibrated case of section 4."""
+    f = rng.uniform(900, 1100, n_images)
+    return np.array([[[fi, 0, 320.0], [0, 1.02 * fi, 240.0], [0, 0, 1]] for fi in f])
+
+
+def run_ow_projective(seed, trials):
+    print(f"\nOliensis-Werman, uncalibrated (section 4), 11 images, 28 points, focal lengths "
+          f"900-1100 px changing per image, {trials} sequences per noise level (medians). Z: "
+          "fractional error after fitting the ambiguity 1/Z -> d/Z + a u + b v + c; epipole: "
+          "angle between t_i and K_0 T_i; beside it the calibrated algorithm on the same "
+          "sequences (given the true K)\n")
+    print("| noise (px) | projective: Z | epipole (deg) | reprojection / noise | usable | "
+          "calibrated: Z | epipole (deg) | usable |\n| --- | --- | --- | --- | --- | --- | --- | "
+          "--- |")
+    for sigma_px in (0.5, 1.0, 2.0):
+        rng = np.random.default_rng(seed)
+        rows = {"p": [], "c": []}
+        usable = {"p": 0, "c": 0}
+        for _ in range(trials):
+            q, _, truth = perspective_sequence(rng, 11, 28, 0, 0.0)
+            Ks = camera_matrices_varying(rng, 11)
+            uv = np.einsum("fij,fmj->fmi", Ks, ow.homogeneous(q))[..., :2]
+            uv = uv + rng.normal(0, sigma_px, uv.shape)
+            res = owp.oliensis_werman_projective(uv)
+            usable["p"] += res.usable
+            rows["p"].append(projective_errors(res.inverse_depth, res.t_uv, truth, Ks[0], uv[0])
+                             + [res.reprojection_rms_px / sigma_px])
+            xy = np.einsum("fij,fmj->fmi", np.linalg.inv(Ks), ow.homogeneous(uv))[..., :2]
+            cal = ow.oliensis_werman(xy)
+            usable["c"] += cal.usable
+            rows["c"].append(projective_errors(1 / cal.points[:, 2], cal.c_cam_in_ref,
+                                               truth, np.eye(3), xy[0]))
+        p, c = np.median(rows["p"], axis=0), np.median(rows["c"], axis=0)
+        print(f"| {sigma_px} | {p[0]:.3g} | {p[1]:.3g} | {p[2]:.3g} | {usable['p']}/{trials} | "
+              f"{c[0]:.3g} | {c[1]:.3g} | {usable['c']}/{trials} |")
+
+
+def projective_errors(inverse_depth, t, truth, K0, uv0):
+    """[fractional error of Z after the 4-parameter ambiguity (median over points), mean angle
+    in degrees between t_i and K_0 T_i]."""
+    zt = 1 / truth["Q"][:, 2]
+    A = np.column_stack([zt, ow.homogeneous(uv0)])
+    coef = np.linalg.lstsq(A, inverse_depth, rcond=None)[0]
+    Z = np.median(np.abs(inverse_depth - A @ coef) / np.abs(coef[0] * zt))
+    t_true = truth["T"][1:] @ K0.T
+    t = t[1:] * np.sign(np.sum(t[1:] * t_true, 1))[:, None]
+    ang = np.arctan2(np.linalg.norm(np.cross(t, t_true), axis=1), np.sum(t * t_true, 1))
+    return [Z, float(np.degrees(ang).mean())]
+
+
+def max_shift_px(truth, K):
+    """Largest image shift of a reference pixel's 3D point over the sequence, pixels."""
+    h, w = truth["zeta"].shape
+    v, u = np.mgrid[:h, :w]
+    p = np.linalg.solve(K, ow.homogeneous(np.stack([u.ravel(), v.ravel()], -1).astype(float)).T)
+    xy = owd.exact_positions(p.T[:, :2], truth["zeta"].ravel(), truth["T"], truth["R"])
+    return float(np.max(np.linalg.norm((xy - p.T[None, :, :2]) * K[0, 0], axis=-1)))
+
+
+def run_ow_direct(seed, trials):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_factor_oliensis_werman_direct import K_SPHERE, direct_errors, sphere_sequence
+
+    print(f"\nOliensis-Werman from intensities (section 3.4): 8 ray-traced 160 x 120 images of a "
+          f"textured sphere (depths 5-8, 0.8 x 0.6 rad field of view), {trials} sequences per "
+          "row (medians over the usable ones). Fractional errors of T and Z (median over "
+          "pixels), rotation error in degrees\n")
+    print("| camera centres within | rotations (deg) | largest shift (px) | noise | smoothing (px) "
+          "| T | rotation (deg) | Z | usable |\n| --- | --- | --- | --- | --- | --- | --- | --- "
+          "| --- |")
+    cells = [(t, 10 * t, 0.0, 1.0) for t in (0.02, 0.05, 0.1, 0.2, 0.3, 0.4)]
+    cells += [(0.2, 2.0, noise, sm) for sm in (1.0, 2.0) for noise in (0.0025, 0.005, 0.01,
+                                                                        0.02)]
+    for t_max, rot_deg, noise, sm in cells:
+        errs, shift, usable = [], [], 0
+        for k in range(trials):
+            images, truth = sphere_sequence(seed + k, t_max=t_max, rot_deg=rot_deg, noise=noise)
+            shift.append(max_shift_px(truth, K_SPHERE))
+            res = owd.oliensis_werman_direct(images, K_SPHERE, smoothing_px=sm)
+            usable += res.usable
+            if res.usable:
+                errs.append(list(direct_errors(res, truth).values()))
+        med = np.median(errs, axis=0) if errs else [np.nan] * 3
+        print(f"| +-{t_max} | ~{rot_deg} | {np.median(shift):.1f} | {noise} | {sm} | "
+              f"{med[0]:.3g} | {med[1]:.3g} | {med[2]:.3g} | {usable}/{trials} |")
+
+
 def table_iii_cell(seed, trials, n_lines, points_per_px):
     """Table III's setting, the first ``n_lines`` of 21 segments per scene: mean and median of the
     paper's residual on those lines, and of the residual over all 21 measured midpoints with the
@@ -248,7 +342,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=50, help="random scenes per cell")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--part", choices=("qk", "ow", "ow-bas-relief", "all"), default="all")
+    parser.add_argument("--part", choices=("qk", "ow", "ow-bas-relief", "ow-direct",
+                                           "ow-projective", "all"), default="all")
     args = parser.parse_args(argv)
     if args.trials < 1:
         print("error: --trials must be >= 1", file=sys.stderr)
@@ -259,6 +354,10 @@ def main(argv=None):
         run_ow(args.seed, args.trials)
     if args.part in ("ow-bas-relief", "all"):
         run_ow(args.seed, args.trials, bas_relief=True)
+    if args.part in ("ow-direct", "all"):
+        run_ow_direct(args.seed, args.trials)
+    if args.part in ("ow-projective", "all"):
+        run_ow_projective(args.seed, args.trials)
     return 0
 
 if __name__ == "__main__":

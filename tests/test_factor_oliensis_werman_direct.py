@@ -13,10 +13,10 @@ K_SPHERE = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 59.5], [0.0, 0.0, 1.0]])
 def sphere_sequence(seed, n_images=8, t_max=0.06, rot_deg=0.5, noise=0.0, size=(120, 160),
                     K=K_SPHERE, planar_centres=False):
     """Images of a sphere (centre depth 12, radius 7: it fills the 0.8 x 0.6 rad field of view,
-    depths 5..~8) with a solid texture of 12 plane waves of wavelength 0.6..1.5 (8..30 px at the
-    reference), camera centres within +-t_max and rotations of ~rot_deg. Exact: each pixel is
-    the texture at its ray's hit (band-limited enough to need no anti-aliasing); ``noise`` is
-    Gaussian, intensity units (the texture spans ~0..1).
+    depths 5..~8) with a solid texture of 12 plane waves of wavelength 0.6..1.5 (15..60 px where
+    the surface faces the camera, less towards the rim), camera centres within +-t_max and
+    rotations of ~rot_deg. Exact: each pixel is the texture at its ray's hit (band-limited enough
+    to need no anti-aliasing); ``noise`` is Gaussian, intensity units (the texture spans ~0..1).
 
     Returns images (n_images, h, w), the truth dict (T, R, and the inverse depth map of the
     reference image, ``zeta`` (h, w)).
@@ -102,7 +102,7 @@ def test_calibrated_gradients_follow_the_camera_matrix():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_noise_free_sequence_is_recovered_to_the_discretisation(seed):
-    # shifts of up to ~6 px (T 0.15 at depth >= 5, rotations ~1.5 deg); measured errors at the
+    # shifts of up to 9-12 px (T 0.15 at depth >= 5, rotations ~1.5 deg); measured errors at the
     # fixed point T 1.3-1.8e-3, rotation 0.014-0.016 deg, Z 0.2-1.1e-3: the images are sampled
     # and smoothed (1 px), so the warp matches only to ~1e-4 of the signal. Bounds 2-3x that.
     images, truth = sphere_sequence(seed, t_max=0.15, rot_deg=1.5)
@@ -119,7 +119,7 @@ def test_noise_free_sequence_is_recovered_to_the_discretisation(seed):
 
 
 def test_errors_grow_with_noise():
-    # 2 sequences per level, shifts up to ~8 px; on 3 sequences the median errors were 0.0016 /
+    # 2 sequences per level, shifts up to 12-16 px; on 3 sequences the median errors were 0.0016 /
     # 0.011 / 0.035 (T), 0.02 / 0.16 / 0.54 deg, 0.0002 / 0.0075 / 0.027 (Z) at noise 0, 0.0025,
     # 0.005 (of a texture spanning ~0..1). Each measure must grow with the noise and stay below
     # 10 % (1 deg).
@@ -141,7 +141,7 @@ def test_coplanar_centres_and_too_large_motion_are_refused():
     images, _ = sphere_sequence(0, t_max=0.15, rot_deg=1.5, planar_centres=True)
     res = owd.oliensis_werman_direct(images, K_SPHERE)
     assert not res.usable and res.status in ("inconsistent", "degenerate", "diverged")
-    images, _ = sphere_sequence(0, t_max=0.4, rot_deg=4.0)  # shifts up to ~15 px
+    images, _ = sphere_sequence(0, t_max=0.4, rot_deg=4.0)  # shifts up to 34 px
     res = owd.oliensis_werman_direct(images, K_SPHERE)
     assert not res.usable and res.status == "diverged"
 

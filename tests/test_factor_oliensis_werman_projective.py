@@ -71,8 +71,8 @@ def test_noise_free_sequence_is_exact_up_to_the_projective_ambiguity(seed):
     res = owp.oliensis_werman_projective(uv)
     assert res.status == "ok" and res.usable
     e = projective_errors(res, truth, Ks[0], uv[0])
-    # round-off: the fixed point of 3.6 is exact (measured Z ~1e-15, epipoles ~1e-9 deg)
-    assert e["Z"] < 1e-9 and e["t_deg"] < 1e-6
+    # round-off: the fixed point of 3.6 is exact (measured Z ~1e-15, epipoles ~1e-13 deg)
+    assert e["Z"] < 1e-9 and e["t_deg"] < 1e-9
     assert res.reprojection_rms_px < 1e-9
     assert np.allclose(res.homographies[0], np.eye(3)) and np.allclose(res.t_uv[0], 0)
     # the first pass alone is first-order only

@@ -26,7 +26,9 @@ sign. We keep section 2's ``B.Q = -1`` (also used in section 4, ``B.(x, y, 1) = 
 the exact line flow is ``A_i ~ R (A - B (T.A) / (1 + T.B))``: eq. (4) reads
 ``delta A ~ -(T.A) B + omega x A`` and the correction is ``1 + B.T``.
 
-Not implemented (yet): the intensity variant (3.4) and the uncalibrated/projective variant (4).
+The intensity variant (3.4) is :mod:`.oliensis_werman_direct`, the uncalibrated variant (4), for
+points, :mod:`.oliensis_werman_projective`; both use the steps shared here
+(:func:`factor_shift_matrix`, :func:`solve_theta` / the constraints, :func:`motion_from_flows`).
 
 A line is given by a segment in each image; its reference-image plane normal ``A`` (unit) and the
 normal ``B`` of a second plane through it, with ``B.A = 0`` and ``B.Q = -1`` for its points ``Q``,

@@ -49,9 +49,9 @@ _CONVERGED = 1e-7
 
 # A pixel is used while its spatial gradient in every warped image agrees with the reference
 # image's to within this fraction of the reference gradient's magnitude (the paper's test that
-# the small-motion assumption holds at a site); 1.0 lets the first (unwarped) pass start with
-# shifts of up to ~8 px on the test sphere (0.5 stopped at ~5 px), and keeps nearly all pixels
-# once the warp is right
+# the small-motion assumption holds at a site); on the test sphere 1.0 lets the first (unwarped)
+# pass start with largest shifts of up to ~22 px (with 0.5: ~12 px; it failed at 14), and keeps
+# nearly all pixels once the warp is right
 _GRADIENT_CONSISTENCY = 1.0
 
 # |T_z / Z| at which the correction of the small-motion assumption breaks down (as for points)
