@@ -29,8 +29,10 @@ both candidates are built and the one with the lower cost after ``probe_iteratio
 of the known-camera problem is kept. Quan-Kanade's affine ambiguity is removed by its Euclidean
 upgrade and Oliensis-Werman's scale as above.
 
-The factorisations need complete data: every track (or segment) seen in every frame. Otherwise the
-status is ``"incomplete"`` and the message names the features and frames missing.
+Tomasi-Kanade takes partial tracks (a track missing from some frames; its rank-3 fit is made on the
+observed entries, :func:`reconstruct.factorization.tomasi_kanade.alternate`) when every frame sees
+4 tracks. The other factorisations need every segment (or track) seen in every frame. Otherwise
+the status is ``"incomplete"`` and the message names the features and frames missing.
 
 Distortion ``k`` is ignored by the starts (as by the flat start): the LM solve accounts for it.
 """
@@ -51,6 +53,10 @@ from reconstruct.sfm import Camera, camera_globals
 from reconstruct.tracks import Segments, Tracks
 
 METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis")
+# the factorisations that take features missing from some frames
+PARTIAL = ("tomasi-kanade",)
+# tracks each frame must see for a partial Tomasi-Kanade (the 8 unknowns of its affine camera)
+MIN_TRACKS_PER_FRAME = 4
 OK = "ok"
 INCOMPLETE = "incomplete"
 _MIRROR = np.diag([1.0, 1.0, -1.0])
@@ -63,7 +69,8 @@ class Initialisation:
     Attributes
     ----------
     status : str
-        ``"ok"``; ``"incomplete"`` (a factorisation needs every feature in every frame); or the
+        ``"ok"``; ``"incomplete"`` (a factorisation needs every feature in every frame, or
+        Tomasi-Kanade 4 tracks in every frame); or the
         factorisation's own status when it failed (``"degenerate"``, ``"diverged"``, ...).
     message : str
     method : str, one of :data:`METHODS`.
@@ -126,21 +133,28 @@ def check_model(model: TurntableModel, inputs: ProblemInputs) -> None:
                          "reconstruct.lines.build_model(problem_inputs(tracks))")
 
 
-def complete_observations(model: TurntableModel):
+def observation_grid(model: TurntableModel):
     """Every point's pixel in every frame.
 
     Returns
     -------
-    (uv (n_frames, n_points, 2) or None, missing (n_frames, n_points) bool)
-        ``uv`` is None when some point is missing from some frame.
+    uv : (n_frames, n_points, 2) array
+        Pixels, ``NaN`` where the point is not observed.
+    missing : (n_frames, n_points) bool array
     """
     seen = np.zeros((model.n_frames, model.n_points), bool)
     seen[model.iframe, model.ipoint] = True
-    if not seen.all():
-        return None, ~seen
-    uv = np.empty((model.n_frames, model.n_points, 2))
+    uv = np.full((model.n_frames, model.n_points, 2), np.nan)
     uv[model.iframe, model.ipoint] = model.uv
     return uv, ~seen
+
+
+def _sparse_frames_message(inputs: ProblemInputs, missing: np.ndarray) -> str:
+    counts = (~missing).sum(axis=1)
+    bad = np.flatnonzero(counts < MIN_TRACKS_PER_FRAME)
+    return (f"tomasi-kanade needs {MIN_TRACKS_PER_FRAME} tracks in every frame: frames "
+            f"{inputs.frame_ids[bad][:10].tolist()}{' ...' if bad.size > 10 else ''} see "
+            f"{counts[bad][:10].tolist()}")
 
 
 def _missing_message(inputs: ProblemInputs, missing: np.ndarray, method: str) -> str:
@@ -227,8 +241,9 @@ def triangulate_points(uv: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarr
 
     Parameters
     ----------
-    uv : (n_frames, n_points, 2) pixels; R, t : (n_frames, 3, 3), (n_frames, 3), the pose
-    ``p_in_cam = R p + t``; K : (3, 3) pinhole matrix (square pixels).
+    uv : (n_frames, n_points, 2) pixels, ``NaN`` where a point is not seen (each point needs two
+    frames); R, t : (n_frames, 3, 3), (n_frames, 3), the pose ``p_in_cam = R p + t``; K : (3, 3)
+    pinhole matrix (square pixels).
 
     Returns
     -------
@@ -240,6 +255,7 @@ def triangulate_points(uv: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarr
     xy = (uv - K[:2, 2]) / K[0, 0]
     rows = np.concatenate([xy[..., :1] * P[:, None, 2] - P[:, None, 0],
                            xy[..., 1:] * P[:, None, 2] - P[:, None, 1]], axis=0)   # (2F, n, 4)
+    rows = np.where(np.isnan(rows), 0.0, rows)      # a frame not seeing a point adds nothing
     X = np.linalg.svd(rows.transpose(1, 0, 2))[2][:, -1]
     with np.errstate(divide="ignore", invalid="ignore"):
         return L * X[:, :3] / X[:, 3:]
@@ -299,7 +315,8 @@ def relative_to_params(rel: Relative, model: TurntableModel, camera: Camera, uv:
 
     Parameters
     ----------
-    uv : (n_frames, n_points, 2), every observation (for the turntable triangulation).
+    uv : (n_frames, n_points, 2), every observation (for the turntable triangulation), ``NaN``
+        where a track point is not seen (segments must be seen in every frame).
     n_track_points : int, points ``0..n-1`` are tracks, the rest segment endpoints in pairs.
     """
     p0 = camera_globals(model, camera)
@@ -334,7 +351,8 @@ def factorise(method: str, uv: np.ndarray, n_track_points: int, K: np.ndarray):
     Parameters
     ----------
     method : {"tomasi-kanade", "quan-kanade", "oliensis"}
-    uv : (n_frames, n_points, 2) pixels; points ``n_track_points..`` are segment endpoint pairs.
+    uv : (n_frames, n_points, 2) pixels; points ``n_track_points..`` are segment endpoint pairs;
+        ``NaN`` where not seen (only for ``method`` in :data:`PARTIAL`).
     K : (3, 3) pinhole matrix.
 
     Returns
@@ -406,7 +424,8 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     Returns
     -------
     Initialisation
-        Status ``"ok"`` with ``params``; ``"incomplete"`` when a feature is missing from a frame;
+        Status ``"ok"`` with ``params``; ``"incomplete"`` when a feature is missing from a frame
+        (Tomasi-Kanade: when a frame sees fewer than 4 tracks);
         or the factorisation's status when it failed. Bad input raises ``ValueError``.
     """
     if method not in METHODS:
@@ -422,9 +441,11 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
         start = flat_start(inputs, model, camera)
         return Initialisation(OK, "flat start (section 8)", method, start,
                               start_rms_px=rms_px(model, start))
-    uv, missing = complete_observations(model)
-    if uv is None:
+    uv, missing = observation_grid(model)
+    if missing.any() and method not in PARTIAL:
         return Initialisation(INCOMPLETE, _missing_message(inputs, missing, method), method)
+    if missing.any() and (~missing).sum(axis=1).min() < MIN_TRACKS_PER_FRAME:
+        return Initialisation(INCOMPLETE, _sparse_frames_message(inputs, missing), method)
     K = model.K(camera_globals(model, camera))
     status, message, usable, candidates = factorise(method, uv, inputs.n_track_points, K)
     if not usable:

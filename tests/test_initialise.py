@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from reconstruct.align import align_similarity
-from reconstruct.initialise import (INCOMPLETE, METHODS, complete_observations, factorise,
+from reconstruct.initialise import (INCOMPLETE, METHODS, factorise, observation_grid,
                                     initial_params, problem_inputs, relative_to_params,
                                     triangulate_points, triangulate_segments, turntable_angles)
 from reconstruct.lines import (LineSfmOptions, build_model, reconstruct_segments,
@@ -212,7 +212,7 @@ def test_mirror_candidate_with_the_lower_probe_cost_is_the_true_one():
     kept = [c for c in init.candidates if c.get("kept")]
     other = [c for c in init.candidates if not c.get("kept")]
     assert kept[0]["probe_cost"] < other[0]["probe_cost"]
-    uv, _ = complete_observations(model)
+    uv, _ = observation_grid(model)
     K = np.array([[camera.f_px, 0, camera.pp[0]], [0, camera.f_px, camera.pp[1]], [0, 0, 1]])
     _, _, _, candidates = factorise("tomasi-kanade", uv, len(truth), K)
     errors = {c.mirrored: align_similarity(relative_to_params(c, model, camera, uv, len(truth)).points,
@@ -265,15 +265,62 @@ def drop(tracks, frame, track):
     return Tracks(tracks.frame[keep], tracks.track[keep], tracks.uv[keep])
 
 
-@pytest.mark.parametrize("method", ["tomasi-kanade", "oliensis"])
-def test_incomplete_tracks_give_a_status_naming_them(method):
+def test_incomplete_tracks_give_oliensis_a_status_naming_them():
     tracks, camera, _ = sphere_case(seed=0, step_deg=4.0)
     tracks = drop(tracks, 3, 17)
-    init = initial_params(method, tracks, camera, model_for(tracks, "turntable"))
+    init = initial_params("oliensis", tracks, camera, model_for(tracks, "turntable"))
     assert init.status == INCOMPLETE and not init.usable and init.params is None
     assert "every frame" in init.message and "[17]" in init.message and "[3]" in init.message
     # the flat start has no such requirement
     assert initial_params("plane", tracks, camera, model_for(tracks, "turntable")).usable
+
+
+# -- partial tracks: Tomasi-Kanade ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("motion", ["turntable", "rigid"])
+@pytest.mark.parametrize("overrides", [
+    dict(frames=8, step_deg=4.0, dropout=0.3),
+    dict(frames=24, step_deg=5.0, visibility="normal"),
+], ids=["dropout 30 %", "24 x 5 deg, points turning away"])
+def test_partial_tracks_tomasi_kanade_start_converges_to_the_exact_structure(overrides, motion):
+    tracks, camera, truth = sphere_case(seed=2, **overrides)
+    model = model_for(tracks, motion)
+    missing = observation_grid(model)[1]
+    assert missing.mean() > 0.25        # 30.7 % dropped; 26.8 % turned away over 115 deg
+    init = initial_params("tomasi-kanade", tracks, camera, model)
+    assert init.usable and "missing points" in init.message, init.message
+    # weak perspective on a perspective sphere ~90 px across: the start is within a few units of
+    # a sphere of diameter 100 (measured 0.06 and 0.31 turntable, 1.6 and 1.3 free motion)
+    ids = problem_inputs(tracks).track_ids
+    assert align_similarity(init.params.points, truth[ids]).rms < 3
+    res = solve_from(tracks, camera, motion, init.params)
+    assert res.usable, res.message
+    # as for complete tracks: 6-decimal tracks, 1e-4 of an object of size 100
+    assert align_similarity(res.params.points, truth[ids]).rms < 1e-4
+
+
+def test_partial_tracks_need_four_in_every_frame():
+    tracks, camera, _ = sphere_case(seed=0, step_deg=4.0)
+    keep = (tracks.frame != 5) | (tracks.track < 3)     # frame 5 sees tracks 0, 1, 2 only
+    tracks = Tracks(tracks.frame[keep], tracks.track[keep], tracks.uv[keep])
+    init = initial_params("tomasi-kanade", tracks, camera, model_for(tracks, "turntable"))
+    assert init.status == INCOMPLETE and "4 tracks in every frame" in init.message
+    assert "[5]" in init.message and "[3]" in init.message
+
+
+def test_triangulate_points_skips_the_frames_that_miss_a_point():
+    rng = np.random.default_rng(1)
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    R, t = random_poses(rng, 5)
+    X = rng.uniform(-1, 1, (12, 3))
+    uv = project(K, R, t, X)
+    hidden = np.random.default_rng(2).uniform(size=(5, 12)) < 0.5
+    hidden[:2, ::2] = False                     # every point in >= 2 frames
+    hidden[-2:, 1::2] = False
+    uv[hidden] = np.nan
+    assert hidden.mean() > 0.2
+    # exact data: round-off of a 4-column SVD (points ~1 at depth ~10)
+    np.testing.assert_allclose(triangulate_points(uv, R, t, K), X, atol=1e-9)
 
 
 def test_incomplete_segments_give_a_status_naming_them():

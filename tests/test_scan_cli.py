@@ -193,7 +193,7 @@ def test_init_with_incomplete_tracks_is_bad_input(sphere, tmp_path, capsys):
     holed = tmp_path / "holed.csv"
     holed.write_text("\n".join(lines[:5] + lines[6:]) + "\n")     # one observation missing
     code, err = run([holed, "--out", tmp_path / "s", "--calibration", sphere / "truth.json",
-                     "--init", "tomasi-kanade", "--quiet"], capsys)
+                     "--init", "oliensis", "--quiet"], capsys)
     assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and "incomplete" in err
 
 
