@@ -57,7 +57,7 @@ from reconstruct.align import align_similarity  # noqa: E402
 from reconstruct.model import dense_jacobian  # noqa: E402
 from reconstruct.problem import Params  # noqa: E402
 from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, rotation_angle_deg, rz  # noqa: E402
-from reconstruct.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
+from reconstruct.sfm import Camera, SfmOptions, ambiguous, reconstruct  # noqa: E402
 from reconstruct.tracks import Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 
@@ -485,6 +485,44 @@ def envelope_tables(data) -> str:
     return "\n".join(head + out)
 
 
+def within_limit(scene: dict, res: dict) -> bool:
+    """A scan's 3D error within 3x its prediction (plus the floor); False without an error."""
+    return "err3d" in res and res.get("predicted") is not None and (
+        res["err3d"] <= 3 * res["predicted"] + FLOOR_REL * SPHERE_SIZE)
+
+
+def scan_diagnostics(data) -> str:
+    """Two markdown tables over the scan runs: the refusals by status (and how many of them were
+    within 3x all the same: a refusal of a good answer), and the depth checks (section 10): run,
+    reflection kept, and, against the truth each branch's error, how often the kept branch was the
+    better one by 2x (a fix), the worse one by 2x, and the choice undecided (``ambiguous``)."""
+    refused = ["| workflow | refused | by status | of them within 3× all the same | wrong, usable |",
+               "| --- | --- | --- | --- | --- |"]
+    depth = ["| workflow | depth checks | reflection kept | kept, 2× better than the other (fixed) | "
+             "kept, 2× worse | not kept, 2× worse than the reflection | ambiguous |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for w in ("turntable", "free"):
+        rs = [r for r in data["records"] if r["scene"]["workflow"] == w]
+        if not rs:
+            continue
+        ref = [r for r in rs if r["result"]["outcome"] == "refused"]
+        statuses = {}
+        for r in ref:
+            statuses[r["result"].get("status")] = statuses.get(r["result"].get("status"), 0) + 1
+        good = sum(within_limit(r["scene"], r["result"]) for r in ref)
+        wrong = sum(r["result"]["outcome"] in ("wrong", "reversed") for r in rs)
+        refused.append(f"| {w} | {len(ref)} | " + ", ".join(f"{k} {v}" for k, v in sorted(statuses.items()))
+                       + f" | {good} | {wrong} |")
+        checks = [v for r in rs for v in r["result"].get("reflections", []) if "err3d_kept" in v]
+        kept = [v for v in checks if v["reflected"]]
+        depth.append(f"| {w} | {len(checks)} | {len(kept)} | "
+                     f"{sum(2 * v['err3d_kept'] < v['err3d_discarded'] for v in kept)} | "
+                     f"{sum(v['err3d_kept'] > 2 * v['err3d_discarded'] for v in kept)} | "
+                     f"{sum(v['err3d_kept'] > 2 * v['err3d_discarded'] for v in checks if not v['reflected'])} | "
+                     f"{sum(ambiguous(v) for v in checks)} |")
+    return "\n".join(refused) + "\n\n" + "\n".join(depth)
+
+
 #: the documented envelope (docs/reliability.md), read off the 200-scene sweep (seed 9) and checked
 #: on fresh in-envelope draws (``--inside``, seed 10): the flat start (every angle 0) holds up to 15
 #: degrees per frame on the turntable, 10 with free motion; the turntable's camera at most 70 degrees
@@ -537,6 +575,8 @@ def report(args) -> None:
     if args.envelope:
         data = json.loads(Path(args.envelope).read_text())
         print(envelope_tables(data))
+        print()
+        print(scan_diagnostics(data))
         print()
         envelope_figure(data, ROOT / "docs" / "images" / "reliability_envelope.png")
         for r in data["records"]:

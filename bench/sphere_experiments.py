@@ -38,7 +38,9 @@ FRAMES = (5, 8, 16, 32)
 
 
 def run_case(mode, sigma, step, frames, seed, preset="szeliski93-sphere", metrics=("similarity",)):
-    """One reconstruction: ``(history, result json, stages)``."""
+    """One reconstruction from the paper's flat start: ``(history, result json)``. A result that
+    converged but is not usable (``ambiguous``, ``uncertain``, ...) is kept: its status is in the
+    json and the table counts it."""
     sim = simulate("object", preset, tracks_only=True, noise=sigma, step_deg=step, frames=frames,
                    seed=seed)
     t, T = sim.tracks, sim.truth
@@ -47,9 +49,10 @@ def run_case(mode, sigma, step, frames, seed, preset="szeliski93-sphere", metric
                     image_size=tuple(T["image_size"]), source="truth")
     tracks = Tracks(t[:, 0].astype(np.int64), t[:, 1].astype(np.int64), t[:, 2:4])
     res = reconstruct(tracks, camera, SfmOptions(mode=mode, reject_sigma=None, batch_max_frames=64,
-                                                 max_iterations=100, truth_metrics=metrics),
+                                                 max_iterations=100, truth_metrics=metrics,
+                                                 angle_start="flat", sigma_px=max(sigma, 0.05)),
                       truth_points=np.array(T["points"]))
-    if not res.usable:
+    if res.model is None:
         raise RuntimeError(f"{mode} sigma {sigma} step {step} frames {frames} seed {seed}: {res.message}")
     return res.history, res.to_json()
 
@@ -103,16 +106,19 @@ def sweep(args):
 
 def table(cases) -> str:
     rows = ["| motion | σ px | Δθ | N | 3D RMS after similarity | Cramér–Rao bound | final RMS px | "
-            "iterations (median; to 5 % of final 3D error) |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "iterations (median; to 5 % of final 3D error) | usable |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (mode, sigma, step, frames), runs in cases.items():
         err = np.sqrt(np.mean([r[1]["err3d"]["similarity"] ** 2 for r in runs]))
         rms = np.mean([r[1]["rms_px"] for r in runs])
         its = np.median([r[1]["iterations"] for r in runs])
         to5 = iterations_to([r[0] for r in runs], "err3d_similarity")
         crb = CRB.get((mode, sigma), {}).get(int(step)) if frames == 8 else None
+        flagged = sorted({r[1]["status"] for r in runs} - {"ok"})
+        usable = sum(r[1]["usable"] for r in runs)
         rows.append(f"| {mode} | {sigma:g} | {step:g}° | {frames} | {err:.3g} | "
-                    f"{'' if crb is None else crb} | {rms:.3g} | {its:g} ({to5:g}) |")
+                    f"{'' if crb is None else crb} | {rms:.3g} | {its:g} ({to5:g}) | {usable}/{len(runs)}"
+                    + (f" ({', '.join(flagged)})" if flagged else "") + " |")
     return "\n".join(rows)
 
 
