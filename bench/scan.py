@@ -36,6 +36,7 @@ import json
 import sys
 import time
 
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -225,10 +226,122 @@ def surface_distance(shape: dict, xyz: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.maximum(d, 0), axis=1) + np.abs(np.minimum(d.max(axis=1), 0))
 
 
+def truth_rig_shape(truth: dict):
+    """``(Rig, Shape)`` of a turntable-sim object scene, rebuilt from its ``truth.json``."""
+    from turntable_sim.presets import build_rig
+    from turntable_sim.scenes import Shape
+    from turntable_sim.simulate import Randomness
+    cfg = truth["config"]
+    return (build_rig(cfg, Randomness(int(cfg["seed"]))),
+            Shape(cfg["shape"], float(cfg["size"]), float(cfg["height"])))
+
+
+def backproject_to_surface(rig, shape, tracks: Tracks) -> np.ndarray:
+    """``(N, 3)`` object-frame point where the ray of each observation enters the true solid
+    (NaN where it misses); ``rig, shape`` from :func:`truth_rig_shape`."""
+    from turntable_sim.render import ray_solid
+    X = np.full((len(tracks), 3), np.nan)
+    K_inv = np.linalg.inv(rig.K)
+    for j in np.unique(tracks.frame):
+        rows = np.flatnonzero(tracks.frame == j)
+        R, t = rig.pose_cam_obj(int(j))
+        centre = -R.T @ t
+        d = (np.c_[tracks.uv[rows], np.ones(rows.size)] @ K_inv.T) @ R     # rays in the object frame
+        lam = ray_solid(shape, centre, d[:, 0], d[:, 1], d[:, 2])[0]
+        hit = np.isfinite(lam)
+        X[rows[hit]] = centre + lam[hit, None] * d[hit]
+    return X
+
+
+TRACK_CLASSES = ("fixed", "drifts", "slides", "jumps", "crosses-silhouette", "off-object")
+
+
+def classify_tracks(truth: dict, tracks: Tracks) -> dict:
+    """Truth class of every track of a turntable-sim object scene: ``{track id: (class, X)}``.
+
+    Each observation's ray is intersected with the true solid; ``X`` (3,) is the median of those
+    surface points (NaN if none), the point a track fixed on the surface would follow. Classes,
+    first that applies: ``off-object`` (fewer than half the rays hit the solid: table, background),
+    ``crosses-silhouette`` (some rays miss), ``jumps`` (the distance to ``X``'s projection changes
+    by more than 2 px between consecutive frames: a switch to another feature), ``slides`` (that
+    distance exceeds 2 px), ``drifts`` (its RMS exceeds 0.7 px), else ``fixed``. On the simulator's
+    own blob centroids 118 of 123 cube tracks are ``fixed`` (the rest: blobs across a cube edge).
+    """
+    rig, shape = truth_rig_shape(truth)
+    X = backproject_to_surface(rig, shape, tracks)
+    ids, inverse = np.unique(tracks.track, return_inverse=True)
+    hit = np.isfinite(X[:, 0])
+    hit_fraction = np.bincount(inverse, hit) / np.bincount(inverse)
+    X_track = np.full((ids.size, 3), np.nan)
+    for i in np.flatnonzero(hit_fraction > 0):
+        X_track[i] = np.median(X[(inverse == i) & hit], axis=0)
+    err = np.full(len(tracks), np.nan)                 # distance to the projection of X_track
+    for j in np.unique(tracks.frame):
+        rows = np.flatnonzero((tracks.frame == j) & (hit_fraction[inverse] > 0))
+        err[rows] = np.linalg.norm(rig.project(X_track[inverse[rows]], int(j)) - tracks.uv[rows], axis=1)
+    out = {}
+    for i, t in enumerate(ids):
+        rows = np.flatnonzero(inverse == i)
+        e = err[rows[np.argsort(tracks.frame[rows])]]
+        if hit_fraction[i] < 0.5:
+            kind = "off-object"
+        elif hit_fraction[i] < 1.0:
+            kind = "crosses-silhouette"
+        elif e.size > 1 and np.abs(np.diff(e)).max() > 2.0:
+            kind = "jumps"
+        elif e.max() > 2.0:
+            kind = "slides"
+        elif np.sqrt(np.mean(e ** 2)) > 0.7:
+            kind = "drifts"
+        else:
+            kind = "fixed"
+        out[int(t)] = (kind, X_track[i] if hit_fraction[i] >= 0.5 else np.full(3, np.nan))
+    return out
+
+
+def blob_radius_px(truth: dict) -> float:
+    """Radius in pixels of a texture blob at the object's distance."""
+    return truth["blob_radius"] * truth["K"][0][0] / truth["distance"]
+
+
+def turn360_trackers(truth: dict, min_length: int) -> dict:
+    """The tracker settings compared by ``turn360``: ``{name: (function, options)}``.
+
+    ``klt`` is the command's default; the others set their scale from the blob radius ``r`` in
+    pixels as docs/tracking.md recommends: KLT with a Shi–Tomasi block of the blob diameter, the
+    monotonicity band-pass ``0.4 r`` / ``1.2 r`` with a deadband of 3 noise sigmas, linked through
+    Lucas–Kanade flow within 3 px (``predict="flow"``), both polarities or the texture's (dark);
+    ``mono-velocity`` links as the paper's tracker, by the last velocity, within 3 px per degree
+    of the true step (blobs move up to 2.6 px per degree in these scenes).
+    """
+    from reconstruct.tracking import (KltOptions, MonotonicityOptions, deadband_for_noise, track_klt,
+                                      track_monotonicity)
+    r = blob_radius_px(truth)
+    step_deg = float(np.mean(np.abs(np.diff(truth["angles_deg"]))))
+    s = round(0.4 * r, 1)
+    block = 2 * int(round(r)) + 1
+    mono = MonotonicityOptions(sigma_low_px=s, sigma_high_px=3 * s, max_blob_px=40, max_disp_px=3.0,
+                               n_dead=deadband_for_noise(truth["render"]["noise_gray"], s, 3 * s),
+                               predict="flow", min_length=min_length)
+    return {"klt": (track_klt, KltOptions()),
+            "klt-blob": (track_klt, KltOptions(block_size=block, min_length=min_length)),
+            "mono": (track_monotonicity, mono),
+            "mono-dark": (track_monotonicity, replace(mono, polarity="dark")),
+            "mono-velocity": (track_monotonicity, replace(mono, predict="velocity",
+                                                          max_disp_px=3.0 * step_deg))}
+
+
+def class_shares(kinds: np.ndarray, d: np.ndarray) -> dict:
+    """Per track class: points, RMS distance to the surface, share of the summed squares."""
+    total = max(float(np.sum(d ** 2)), 1e-300)
+    return {k: {"points": int(np.sum(kinds == k)), "rms": float(np.sqrt(np.mean(d[kinds == k] ** 2))),
+                "share": float(np.sum(d[kinds == k] ** 2) / total)}
+            for k in TRACK_CLASSES if np.any(kinds == k)}
+
+
 def turn360(args):
     from reconstruct.images import list_images, read_images
     from reconstruct.sfm import match_tracks
-    from reconstruct.tracking import track_klt, track_monotonicity
     seq = Path(args.seq)
     T = json.loads((seq / "truth.json").read_text())
     images = read_images(list_images(seq), eight_bit=True)
@@ -238,44 +351,53 @@ def turn360(args):
     true_tracks = Tracks(a[:, 0].astype(np.int64), a[:, 1].astype(np.int64), a[:, 2:4])
     P = np.array(T["points"])
     size = T["shape"]["size"]
+    true_step = float(np.mean(np.diff(T["angles_deg"])))
+    trackers = turn360_trackers(T, args.min_length)
     results, figs = [], []
-    for name, tracker in (("klt", track_klt), ("monotonicity", track_monotonicity))[:args.trackers]:
-        tracks = tracker(images).tracks
+    for name in args.trackers:
+        tracker, options = trackers[name]
+        t0 = time.process_time()
+        tracks = tracker(images, options).tracks
+        track_cpu = time.process_time() - t0
+        classes = classify_tracks(T, tracks)
+        counts = {k: sum(1 for c, _ in classes.values() if c == k) for k in TRACK_CLASSES}
         matched = match_tracks(tracks, true_tracks)
         truth_points = np.full((int(tracks.track.max()) + 1, 3), np.nan)
         for k, v in matched.items():
             truth_points[k] = P[v]
-        for camera_name, camera, refine in (("known", Camera.from_calib_json(T), False),
-                                            ("guess", Camera.guess(T["image_size"]), True)):
-            t0 = time.perf_counter()
+        cameras = (("known", Camera.from_calib_json(T), False),
+                   ("guess", Camera.guess(T["image_size"]), True))[:2 if args.guess else 1]
+        for camera_name, camera, refine in cameras:
+            t0 = time.process_time()
             res = reconstruct(tracks, camera, SfmOptions(mode="turntable", refine_camera=refine),
                               truth_points=truth_points)
-            j = res.to_json()
-            angles = np.array([x for x in j["angles_deg"] if x is not None])
-            steps = np.diff(angles)
             row = {"tracker": name, "camera": camera_name, "status": res.status,
-                   "seconds": time.perf_counter() - t0, "tracks": int(tracks.n_tracks),
-                   "tracks_matched_to_truth": len(matched), "points": j.get("n_points"),
-                   "rms_px": j.get("rms_px"), "rejected": j.get("rejected"),
-                   "tracks_rejected": j.get("tracks_rejected"), "f_px": j.get("f_px"),
-                   "tilt_deg": j.get("tilt_deg"), "turn_deg": float(angles[-1] - angles[0]),
-                   "steps_mean": float(steps.mean()), "steps_std": float(steps.std()),
-                   "err3d_matched": j.get("err3d"), "object_size": size}
-            if camera_name == "known":
-                d = surface_distance(T["shape"], res.points_xyz)
-                row["surface_distance_rms"] = float(np.sqrt(np.mean(d ** 2)))
-                row["surface_distance_median"] = float(np.median(d))
-                # short tracks (a 5° baseline per frame) pin depth only loosely: the same for
-                # points seen in 8 or more frames
-                length = np.bincount(res.model.ipoint[~res.rejected], minlength=res.model.n_points)
-                long_ = length >= 8
-                row["points_8_frames"] = int(long_.sum())
-                row["surface_distance_rms_8_frames"] = float(np.sqrt(np.mean(d[long_] ** 2)))
-                figs.append((f"{name}, camera known", res.points_xyz))
+                   "track_cpu_s": track_cpu, "solve_cpu_s": time.process_time() - t0,
+                   "tracks": int(tracks.n_tracks), "track_classes": counts,
+                   "tracks_matched_to_truth": len(matched), "object_size": size,
+                   "true_step_deg": true_step}
+            if res.usable:
+                j = res.to_json()
+                angles = np.array([x for x in j["angles_deg"] if x is not None])
+                steps = np.diff(angles)
+                row.update({"points": j["n_points"], "rms_px": j["rms_px"], "rejected": j["rejected"],
+                            "tracks_rejected": j["tracks_rejected"], "f_px": j["f_px"],
+                            "true_f_px": T["K"][0][0], "tilt_deg": j["tilt_deg"],
+                            "turn_deg": float(angles[-1] - angles[0]),
+                            "steps_mean": float(steps.mean()), "steps_std": float(steps.std()),
+                            "err3d_matched": (j.get("err3d") or {}).get("similarity"),
+                            "points_matched": int(np.sum(np.isin(res.track_ids, list(matched))))})
+                if camera_name == "known":
+                    d = surface_distance(T["shape"], res.points_xyz)
+                    kinds = np.array([classes[int(t)][0] for t in res.track_ids])
+                    row.update({"surface_distance_median": float(np.median(d)),
+                                "surface_distance_rms": float(np.sqrt(np.mean(d ** 2))),
+                                "point_classes": class_shares(kinds, d)})
+                    figs.append((f"{name}, camera known", res.points_xyz))
             results.append(row)
             print(json.dumps(row), file=sys.stderr)
-    if args.figure:
-        fig, ax = plt.subplots(2, len(figs), figsize=(5 * len(figs), 8))
+    if args.figure and figs:
+        fig, ax = plt.subplots(2, len(figs), figsize=(5 * len(figs), 8), squeeze=False)
         for col, (title, xyz) in enumerate(figs):
             views(ax[0, col], ax[1, col], xyz, title, truth=P)
         fig.tight_layout()
@@ -296,7 +418,12 @@ def main(argv=None):
     r = sub.add_parser("turn360")
     r.add_argument("seq")
     r.add_argument("--figure", default=None)
-    r.add_argument("--trackers", type=int, default=2, help="1: KLT only, 2: KLT and monotonicity")
+    r.add_argument("--trackers", nargs="+", default=["klt", "klt-blob", "mono", "mono-dark"],
+                   choices=["klt", "klt-blob", "mono", "mono-dark", "mono-velocity"])
+    r.add_argument("--min-length", type=int, default=8,
+                   help="shortest track kept by the tuned trackers (frames)")
+    r.add_argument("--no-guess", dest="guess", action="store_false",
+                   help="camera known only (skip the run with the camera estimated)")
     args = ap.parse_args(argv)
     if args.what == "dinosaur":
         return dinosaur(args)

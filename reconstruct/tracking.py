@@ -22,15 +22,23 @@ ends at the first frame where its feature is not found again.
    ``max_curvature_ratio`` apart (edges and ridges). A blob's position is its centroid (the paper),
    or, with ``subpixel=True`` (default, beyond the paper), that quadratic's vertex, kept only if it
    lies within one pixel.
-5. Linking: each track's position is predicted from its last velocity (zero for a new track);
-   a prediction and a blob of the same polarity are joined if each is the other's nearest within
-   ``max_disp_px``. Unmatched blobs start new tracks.
+5. Linking: each track's position is predicted from its last velocity (zero for a new track;
+   ``predict="velocity"``), or, with ``predict="flow"`` (beyond the paper), by pyramidal
+   Lucas–Kanade flow of the image at the track's last position, which follows steps larger than
+   the blob spacing; a prediction and a blob of the same polarity are joined if each is the
+   other's nearest within ``max_disp_px``. Unmatched blobs start new tracks.
 
 **KLT tracker**: OpenCV's Shi–Tomasi corners (``goodFeaturesToTrack``, on whole pixels:
 ``cornerSubPix`` is not used because on blob-like features it walks up to 3 px off the centre),
 then pyramidal Lucas–Kanade (``calcOpticalFlowPyrLK``) forward and backward; a point is kept where
 both directions succeed, the forward-backward distance is below ``max_fb_px`` and the point is
 inside the image. New corners are detected in every frame away from the points being tracked.
+
+**Jump split** (both trackers, ``max_accel_px``, beyond the paper): a point turning on a turntable
+moves smoothly in the image, so a track is cut between frames ``k`` and ``k + 1`` where its second
+difference ``|uv[k+1] - 2 uv[k] + uv[k-1]|`` exceeds ``max_accel_px``: a switch to another
+feature leaves two such jumps, and the pieces are kept as separate tracks (if ``min_length``
+long). ``None`` turns the split off.
 
 Images are 2D ``uint8`` arrays or float arrays of gray levels in ``[0, 255]`` (``n_dead`` is in those
 units, after band-pass filtering); all of one shape.
@@ -286,6 +294,14 @@ class MonotonicityOptions:
         Largest distance between a track's prediction and its next blob, pixels, ``> 0``.
     min_length : int
         Shortest track kept, in frames, ``>= 2``.
+    predict : {"velocity", "flow"}
+        How a track's next position is predicted: its last velocity (zero for a new track), or
+        pyramidal Lucas–Kanade flow of the image (window ``flow_win_px``, 3 pyramid levels),
+        falling back to the velocity where the flow fails.
+    flow_win_px : int
+        Lucas–Kanade window for ``predict="flow"``, pixels, odd ``>= 5``.
+    max_accel_px : float or None
+        Jump split (module docstring), pixels, ``> 0``; None: off.
     """
 
     sigma_low_px: float = 1.0
@@ -298,6 +314,9 @@ class MonotonicityOptions:
     subpixel: bool = True
     max_disp_px: float = 4.0
     min_length: int = 2
+    predict: str = "velocity"
+    flow_win_px: int = 21
+    max_accel_px: float | None = None
 
     def __post_init__(self):
         if not (0 < self.sigma_low_px < self.sigma_high_px):
@@ -317,6 +336,16 @@ class MonotonicityOptions:
             raise ValueError(f"max_disp_px must be finite and > 0 (pixels), got {self.max_disp_px}")
         if self.min_length < 2:
             raise ValueError(f"min_length must be >= 2 frames, got {self.min_length}")
+        if self.predict not in ("velocity", "flow"):
+            raise ValueError(f"predict must be 'velocity' or 'flow', got {self.predict!r}")
+        if self.flow_win_px < 5 or self.flow_win_px % 2 == 0:
+            raise ValueError(f"flow_win_px must be odd and >= 5, got {self.flow_win_px}")
+        _check_max_accel(self.max_accel_px)
+
+
+def _check_max_accel(max_accel_px) -> None:
+    if max_accel_px is not None and not (np.isfinite(max_accel_px) and max_accel_px > 0):
+        raise ValueError(f"max_accel_px must be None or finite and > 0 (pixels), got {max_accel_px}")
 
 
 def _blob_positions(filtered, mask, polarity, options: MonotonicityOptions) -> np.ndarray:
@@ -384,8 +413,45 @@ def _mutual_nearest(predicted: np.ndarray, found: np.ndarray, max_dist: float):
     return i[mutual], j[mutual]
 
 
+def split_at_jumps(frame: np.ndarray, track: np.ndarray, uv: np.ndarray,
+                   max_accel_px: float) -> np.ndarray:
+    """Track ids after cutting every track where its image acceleration jumps.
+
+    A track is cut between observations ``k`` and ``k + 1`` (consecutive frames) where
+    ``|uv[k+1] - 2 uv[k] + uv[k-1]| > max_accel_px``.
+
+    Parameters
+    ----------
+    frame, track : (N,) int arrays; uv : (N, 2) float, pixels.
+    max_accel_px : float, pixels per frame², ``> 0``.
+
+    Returns
+    -------
+    (N,) int64
+        New track ids, ``0..``, one per piece (the order of the pieces is that of the sorted
+        ``(track, frame)`` pairs).
+    """
+    frame, track, uv = np.asarray(frame), np.asarray(track), np.asarray(uv, float)
+    if frame.shape != track.shape or frame.ndim != 1 or uv.shape != (frame.size, 2):
+        raise ValueError(f"need frame (N,), track (N,) and uv (N, 2), got {frame.shape}, "
+                         f"{track.shape} and {uv.shape}")
+    _check_max_accel(max_accel_px)
+    order = np.lexsort((frame, track))
+    f, t, p = frame[order], track[order], uv[order]
+    consecutive = (t[2:] == t[:-2]) & (f[2:] - f[:-2] == 2)
+    accel = np.linalg.norm(p[2:] - 2.0 * p[1:-1] + p[:-2], axis=1)
+    cut_after = np.zeros(f.size, bool)
+    cut_after[1:-1] = consecutive & (accel > max_accel_px)
+    starts = np.ones(f.size, bool)
+    starts[1:] = (t[1:] != t[:-1]) | cut_after[:-1]
+    out = np.empty(f.size, np.int64)
+    out[order] = np.cumsum(starts) - 1
+    return out
+
+
 def _finish(frames, ids, uvs, n_features, options, n_frames: int) -> TrackingResult:
-    """Assemble rows, drop short tracks, renumber ids by first appearance, and set the status."""
+    """Assemble rows, split tracks at jumps, drop short tracks, renumber ids by first appearance,
+    and set the status."""
     n_features = np.asarray(n_features, np.int64)
     min_length = options.min_length
     if n_frames < 2:
@@ -397,6 +463,8 @@ def _finish(frames, ids, uvs, n_features, options, n_frames: int) -> TrackingRes
     frame = np.concatenate(frames).astype(np.int64)
     track = np.concatenate(ids).astype(np.int64)
     uv = np.concatenate(uvs).reshape(-1, 2)
+    if options.max_accel_px is not None:
+        track = split_at_jumps(frame, track, uv, options.max_accel_px)
     ids_all, first, counts = np.unique(track, return_index=True, return_counts=True)
     long_enough = counts[np.searchsorted(ids_all, track)] >= min_length
     frame, track, uv = frame[long_enough], track[long_enough], uv[long_enough]
@@ -434,6 +502,7 @@ def track_monotonicity(images, options: MonotonicityOptions = MonotonicityOption
     if not isinstance(options, MonotonicityOptions):
         raise ValueError(f"options must be MonotonicityOptions, got {type(options).__name__}")
     images = _check_images(images)
+    images8 = [_as_uint8(img) for img in images] if options.predict == "flow" else None
     frames, ids, uvs, n_features = [], [], [], []
     last_uv = np.zeros((0, 2))
     last_vel = np.zeros((0, 2))
@@ -445,9 +514,13 @@ def track_monotonicity(images, options: MonotonicityOptions = MonotonicityOption
             uv, pol = detect_monotonicity_features(image, options)
             track_id = np.full(len(uv), -1, np.int64)
             vel = np.zeros_like(uv)
+            predicted = last_uv + last_vel
+            if images8 is not None and f > 0 and len(last_uv):
+                flow, ok = _lk(images8[f - 1], images8[f], last_uv, options.flow_win_px, 3)
+                predicted[ok] = flow[ok]
             for p in (BRIGHT, DARK):
                 a, b = np.flatnonzero(last_pol == p), np.flatnonzero(pol == p)
-                i, j = _mutual_nearest(last_uv[a] + last_vel[a], uv[b], options.max_disp_px)
+                i, j = _mutual_nearest(predicted[a], uv[b], options.max_disp_px)
                 track_id[b[j]] = last_id[a[i]]
                 vel[b[j]] = uv[b[j]] - last_uv[a[i]]
             new = track_id < 0
@@ -487,6 +560,8 @@ class KltOptions:
         Lucas–Kanade's minimum-eigenvalue threshold (OpenCV ``minEigThreshold``), ``> 0``.
     min_length : int
         Shortest track kept, frames, ``>= 2``.
+    max_accel_px : float or None
+        Jump split (module docstring), pixels, ``> 0``; None: off.
     """
 
     max_corners: int = 500
@@ -498,6 +573,7 @@ class KltOptions:
     max_fb_px: float = 0.5
     min_eig: float = 1e-3
     min_length: int = 2
+    max_accel_px: float | None = None
 
     def __post_init__(self):
         if self.max_corners < 1:
@@ -518,6 +594,7 @@ class KltOptions:
             raise ValueError(f"min_eig must be finite and > 0, got {self.min_eig}")
         if self.min_length < 2:
             raise ValueError(f"min_length must be >= 2 frames, got {self.min_length}")
+        _check_max_accel(self.max_accel_px)
 
 
 def _as_uint8(image: np.ndarray) -> np.ndarray:
@@ -552,13 +629,13 @@ def _inside(uv: np.ndarray, shape) -> np.ndarray:
     return ((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5))
 
 
-def _lk(prev8, next8, uv: np.ndarray, options: KltOptions):
+def _lk(prev8, next8, uv: np.ndarray, win_size: int, max_level: int, min_eig: float = 1e-3):
     """Lucas–Kanade flow of ``uv`` from ``prev8`` to ``next8``: ``(new_uv (M, 2), ok (M,))``."""
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
     new, status, _ = cv2.calcOpticalFlowPyrLK(
         prev8, next8, uv.astype(np.float32).reshape(-1, 1, 2), None,
-        winSize=(options.win_size, options.win_size), maxLevel=options.max_level,
-        criteria=criteria, minEigThreshold=options.min_eig)
+        winSize=(win_size, win_size), maxLevel=max_level,
+        criteria=criteria, minEigThreshold=min_eig)
     return new.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool)
 
 
@@ -589,8 +666,9 @@ def track_klt(images, options: KltOptions = KltOptions(), progress: bool = False
     with _progress(len(images), progress, "klt") as bar:
         for f, image in enumerate(images):
             if prev is not None and len(uv):
-                fwd, ok_fwd = _lk(prev, image, uv, options)
-                back, ok_back = _lk(image, prev, fwd, options)
+                lk = (options.win_size, options.max_level, options.min_eig)
+                fwd, ok_fwd = _lk(prev, image, uv, *lk)
+                back, ok_back = _lk(image, prev, fwd, *lk)
                 fb = np.linalg.norm(back - uv, axis=1)
                 keep = ok_fwd & ok_back & (fb < options.max_fb_px) & _inside(fwd, image.shape)
                 uv, track_id = fwd[keep], track_id[keep]

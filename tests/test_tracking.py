@@ -5,8 +5,8 @@ import pytest
 
 from reconstruct.tracking import (KltOptions, MonotonicityOptions, bandpass, bandpass_noise_gain,
                                   deadband_for_noise, detect_monotonicity_features,
-                                  monotonicity_classes, quadratic_vertex, score_tracks, track_klt,
-                                  track_monotonicity)
+                                  monotonicity_classes, quadratic_vertex, score_tracks,
+                                  split_at_jumps, track_klt, track_monotonicity)
 from reconstruct.tracks import Tracks
 
 AMPLITUDE = 60.0  # gray levels above/below the background of 128
@@ -221,6 +221,54 @@ def test_track_ids_are_consecutive_in_order_of_first_appearance():
         assert np.all(np.diff(f) == 1)  # no gaps
 
 
+def test_flow_prediction_follows_steps_larger_than_half_the_blob_spacing():
+    # Blobs 12-24 px apart drifting 12 px a frame: from a new track's zero velocity the nearest
+    # blob is often the neighbour; Lucas-Kanade flow predicts every blob to well within 2 px.
+    images, truth = blob_sequence(seed=10, n_frames=6, shape=(160, 240), step_deg=0.0, drift_px=12.0)
+    velocity = track_monotonicity(images, MonotonicityOptions(max_disp_px=15.0)).tracks
+    flow = track_monotonicity(images, MonotonicityOptions(max_disp_px=2.0, predict="flow")).tracks
+    by_velocity, by_flow = score_tracks(velocity, truth), score_tracks(flow, truth)
+    assert by_velocity.fraction_tracked < 0.6  # measured 0.46, 131 tracks for 84 blobs
+    assert by_flow.fraction_tracked == 1.0 and by_flow.n_wrong_obs == 0
+    assert by_flow.n_found == by_flow.n_matched  # every track is a blob's
+    assert by_flow.rms_px < 0.1  # the blob positions are the detector's (measured 0.04 px)
+
+
+def test_split_at_jumps_cuts_switches_and_outliers_but_not_smooth_motion():
+    f = np.arange(10)
+    smooth = np.c_[10 + 3.0 * f + 0.1 * f ** 2, 5 + 0.5 * f]  # second difference 0.2 px
+    switch = smooth + np.where(f >= 6, 8.0, 0.0)[:, None]      # onto another feature at frame 6
+    outlier = smooth + np.where(f == 3, 8.0, 0.0)[:, None]     # one wrong observation
+    frame, track = np.tile(f, 3), np.repeat([0, 1, 2], 10)
+    uv = np.concatenate([smooth, switch, outlier])
+    shuffle = np.random.default_rng(11).permutation(30)          # row order must not matter
+    pieces = split_at_jumps(frame[shuffle], track[shuffle], uv[shuffle], max_accel_px=3.0)
+    new = np.empty(30, np.int64)
+    new[shuffle] = pieces
+
+    def frames_of(old):
+        ids = new[track == old]
+        return [frame[track == old][ids == i].tolist() for i in np.unique(ids)]
+
+    assert frames_of(0) == [list(range(10))]
+    assert frames_of(1) == [[0, 1, 2, 3, 4, 5], [6], [7, 8, 9]]
+    assert frames_of(2) == [[0, 1, 2], [3], [4], [5, 6, 7, 8, 9]]
+    assert np.unique(new).tolist() == list(range(8))
+    with pytest.raises(ValueError, match=r"uv \(N, 2\)"):
+        split_at_jumps(frame, track, uv[:, :1], 3.0)
+
+
+@pytest.mark.parametrize("tracker, options", [(track_monotonicity, MonotonicityOptions),
+                                              (track_klt, KltOptions)])
+def test_jump_split_leaves_smooth_tracks_whole(tracker, options, noisy_sequence):
+    # 2 deg/frame about the centre: the largest true second difference is 0.06 px per frame^2
+    images, truth = noisy_sequence
+    plain = tracker(images, options()).tracks
+    split = tracker(images, options(max_accel_px=1.0)).tracks
+    assert split.n_tracks == plain.n_tracks
+    assert score_tracks(split, truth).fraction_tracked == 1.0
+
+
 # -- degenerate and bad input --------------------------------------------------------------------------
 @pytest.mark.parametrize("tracker", [track_monotonicity, track_klt])
 def test_one_frame_gives_no_tracks(tracker):
@@ -267,6 +315,10 @@ def test_bad_images_raise_value_error(tracker, images, message):
     (lambda: MonotonicityOptions(min_length=1), "min_length"),
     (lambda: MonotonicityOptions(max_curvature_ratio=0.5), "max_curvature_ratio"),
     (lambda: MonotonicityOptions(polarity="white"), "polarity"),
+    (lambda: MonotonicityOptions(predict="kalman"), "predict"),
+    (lambda: MonotonicityOptions(flow_win_px=4), "flow_win_px"),
+    (lambda: MonotonicityOptions(max_accel_px=0.0), "max_accel_px"),
+    (lambda: KltOptions(max_accel_px=np.nan), "max_accel_px"),
     (lambda: KltOptions(block_size=4), "block_size"),
     (lambda: KltOptions(quality_level=1.5), "quality_level"),
     (lambda: KltOptions(max_fb_px=np.inf), "max_fb_px"),

@@ -1,4 +1,9 @@
-"""Both trackers on a short sequence rendered by turntable_sim (textured sphere, 1 degree steps)."""
+"""Both trackers on short sequences rendered by turntable_sim, judged against the simulator's truth."""
+
+import importlib.util
+from collections import Counter
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,3 +57,48 @@ def test_klt_follows_the_rendered_blobs_within_a_blob_radius(sphere):
     assert score.fraction_tracked > 0.6
     assert score.rms_offset_free_px < 0.2
     assert score.n_wrong_obs == 0
+
+
+@lru_cache(maxsize=1)
+def load_bench_scan():
+    path = Path(__file__).resolve().parents[1] / "bench" / "scan.py"
+    spec = importlib.util.spec_from_file_location("bench_scan", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def small_cube():
+    # textured-cube at half scale: 10 frames of 5 deg, 320x240 px, blobs 2.5 px in radius that
+    # move up to 6.5 px a frame, as far as their spacing; ~0.4 s to render
+    sim = simulate("object", "textured-cube", seed=0, frames=10, supersample=2,
+                   image_size=(320, 240), f_px=700.0)
+    return sim.images, sim.truth
+
+
+def track_classes(images, truth, **options):
+    s = 1.0  # 0.4 x the blob radius in pixels
+    opts = MonotonicityOptions(sigma_low_px=s, sigma_high_px=3 * s, max_blob_px=40,
+                               n_dead=deadband_for_noise(truth["render"]["noise_gray"], s, 3 * s),
+                               **options)
+    classes = load_bench_scan().classify_tracks(truth, track_monotonicity(images, opts).tracks)
+    return Counter(kind for kind, _ in classes.values())
+
+
+def test_false_track_filters_remove_truth_classified_bad_tracks(small_cube):
+    images, truth = small_cube
+    # Linking by the last velocity needs a radius above the 6.5 px step, so new tracks often
+    # take a neighbour: measured 22 tracks that jump between features, 24 that slide off their point.
+    paper = track_classes(images, truth, max_disp_px=8.0)
+    split = track_classes(images, truth, max_disp_px=8.0, max_accel_px=2.0)
+    flow = track_classes(images, truth, max_disp_px=2.0, predict="flow")
+    assert paper["jumps"] >= 10 and paper["slides"] >= 10
+    # the jump split cuts switches into pieces that each follow one feature (measured 22 -> 2
+    # jumping tracks and 138 -> 159 fixed ones)
+    assert split["jumps"] <= 0.25 * paper["jumps"]
+    assert split["fixed"] > paper["fixed"]
+    # Lucas-Kanade prediction links the right blob in the first place: measured no jumping or
+    # sliding track and 176 fixed ones; the rest are tracks at the silhouette or on the table
+    assert flow["jumps"] + flow["slides"] <= 2
+    assert flow["fixed"] >= 1.2 * paper["fixed"]
