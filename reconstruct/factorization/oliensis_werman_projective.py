@@ -1,4 +1,4 @@
-"""Oliensis & Werman (2000), section 4: the uncalibrated (projective) variant, for points.
+"""Oliensis & Werman (2000), section 4: the uncalibrated (projective) variant, points and lines.
 
 Pixel coordinates, unknown and possibly varying calibrations ``K_i``. Instead of rotations, the
 preliminary stage computes a planar homography from the reference image to every image by the
@@ -18,10 +18,13 @@ plane part is left in the homographies). Then, as in the calibrated algorithm, t
 (:func:`.oliensis_werman.motion_from_flows`), the residual homographies, and the iteration of 3.6
 (shifts times ``1 - t_z/Z``, homographies re-compensated) until nothing changes.
 
+Lines (the part the paper describes): a line transforms by the inverse transpose of the point
+homography, so it is compensated by ``H_i^T A_i`` and its 8 first-order flows are ``-dM^T A`` in
+the upper/lower components; ``B`` takes the same ambiguity, ``B -> d B - (a, b, c)``. The
+homographies come from the points, so at least 8 points are needed.
+
 Computed in coordinates normalised by a similarity (reference points centred, RMS radius 0.3 as
 for a calibrated ~0.6 rad field of view); the results are given back in pixels.
-
-Not done: the line part of section 4 (``M_H`` acting on the line normals).
 """
 
 from __future__ import annotations
@@ -30,11 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct.factorization.oliensis_werman import (_motion_constraints, _structure,
+from reconstruct.factorization.oliensis_werman import (_motion_constraints, _shift_matrix,
+                                                       _structure, _translational_flows,
                                                        factor_shift_matrix, has_rank_gap,
-                                                       homogeneous, motion_from_flows,
+                                                       homogeneous, line_frames, line_weights,
+                                                       motion_from_flows,
                                                        noise_from_singular_values,
-                                                       rotate_image_points)
+                                                       segment_normals)
 
 # The 8 entries of a homography's first-order change dM (all but (3, 3)), in the order of the
 # paper's table: F11, F12, F21, F22, G1, G2, J1, J2
@@ -56,8 +61,8 @@ _REPROJECTION_FLOOR_PX = 1e-6
 class ProjectiveResult:
     """Projective structure and motion, in pixels of each image.
 
-    ``q_i ~ homographies[i] @ (q_0; 1) - inverse_depth * t_uv[i]`` up to scale, for the reference
-    points ``q_0``; ``homographies[0] = I``, ``t_uv[0] = 0``.
+    ``q_i ~ homographies[i] @ ((q_0; 1) - inverse_depth * t_uv[i])`` up to scale, for the
+    reference points ``q_0``; ``homographies[0] = I``, ``t_uv[0] = 0``.
 
     Attributes
     ----------
@@ -75,8 +80,13 @@ class ProjectiveResult:
         ``K_0 T_i`` up to the ambiguity (each up to scale); global scale
         ``mean_i |t_i|^2 = 1`` in normalised coordinates.
     inverse_depth : (n_points,) array
-        ``d / Z + a x + b y + c`` for unknown ``d, a, b, c``.
+        ``d / Z + a u + b v + c`` for unknown ``d, a, b, c``.
+    line_B_uv : (n_lines, 3) array
+        Each line's ``B``: ``-B . (u, v, 1)`` is the inverse depth of the line's point imaged at
+        ``(u, v)`` in the reference image, with the same ambiguity.
     reprojection_rms_px, noise_rms_px : float
+        RMS of the point reprojection errors and the segment endpoints' distances to the
+        predicted lines, pixels; the noise the singular values of ``D_CH`` show, per coordinate.
     iterations : int
     singular_values : (k,) array
         Of ``D_CH`` in the last pass.
@@ -88,6 +98,7 @@ class ProjectiveResult:
     homographies: np.ndarray
     t_uv: np.ndarray
     inverse_depth: np.ndarray
+    line_B_uv: np.ndarray
     reprojection_rms_px: float
     noise_rms_px: float
     iterations: int
@@ -157,66 +168,116 @@ def similarity_normaliser(uv0):
     return np.array([[scale, 0, -scale * centre[0]], [0, scale, -scale * centre[1]], [0, 0, 1]])
 
 
-def _gauge_fixed_structure(E, q0, kappa):
+def line_homography_flows(A0, w_up, w_lo):
+    """First-order flows of the 8 homography parameters on the lines ``A0 (l, 3)`` (unit
+    normals): ``(2 l, 8)``, weighted upper then lower components. A line transforms by the
+    inverse transpose, ``(I + eps E)^-T A ~ A - eps E^T A`` (section 4)."""
+    P_U, P_L = line_frames(A0)
+    flows = np.zeros((2 * len(A0), 8))
+    for k, (r, c) in enumerate(_HOMOGRAPHY_ENTRIES):
+        dA = np.zeros_like(A0)
+        dA[:, c] = -A0[:, r]  # -E^T A for E = e_r e_c^T
+        flows[:, k] = np.concatenate([w_up * np.sum(dA * P_U, -1), w_lo * np.sum(dA * P_L, -1)])
+    return flows
+
+
+def _gauge_fixed_structure(E, q0, A0, kappa, w_up, w_lo):
     """Solve the constraints of eq. (10) for ``Theta (11, 3)`` within the 4-dimensional
-    ambiguity, fixed by taking the inverse depths orthogonal to ``x, y, 1``; returns ``zeta``,
-    and whether the solution space was 4-dimensional (beyond round-off) and the gauge unique."""
-    none = np.zeros((0, 3))
-    cons = _motion_constraints(E, q0, none, kappa)
+    ambiguity, fixed by taking the points' inverse depths orthogonal to ``x, y, 1``; returns
+    ``zeta``, the lines' ``B``, and whether the solution space was 4-dimensional (beyond
+    round-off) and the gauge unique."""
+    cons = _motion_constraints(E, q0, A0, kappa)
     _, sig_c, Vt_c = np.linalg.svd(cons, full_matrices=False)
-    candidates = np.stack([_structure(E @ v.reshape(3, -1).T, q0, none, kappa, np.zeros(0),
-                                      np.zeros(0))[0] for v in Vt_c[-4:]], -1)  # (m, 4)
-    plane = homogeneous(q0)  # (m, 3): x, y, 1
-    _, sig_g, Vt_g = np.linalg.svd(plane.T @ candidates)
-    zeta = candidates @ Vt_g[-1]
+    candidates = [_structure(E @ v.reshape(3, -1).T, q0, A0, kappa, w_up, w_lo)
+                  for v in Vt_c[-4:]]
+    zetas = np.stack([c[0] for c in candidates], -1)  # (m, 4)
+    _, sig_g, Vt_g = np.linalg.svd(homogeneous(q0).T @ zetas)  # orthogonal to x, y, 1
+    alpha = Vt_g[-1]
+    B = np.einsum("k,kli->li", alpha, np.stack([c[1] for c in candidates]))
     posed = sig_c[-5] > 1e-9 * sig_c[0] and sig_g[-1] > 1e-9 * sig_g[0]
-    return zeta, bool(posed)
+    return zetas @ alpha, B, bool(posed)
 
 
-def _pass(q, H, zeta, t, kappa):
-    """One pass in normalised coordinates: new ``zeta``, ``t (n, 3)``, the homographies
-    re-compensated, singular values of ``D_CH``, well-posedness."""
-    q0 = q[0]
-    qc = np.stack([rotate_image_points(np.linalg.inv(H[i]), q[i]) for i in range(1, len(q))])
-    S = (qc - q0) * (1 - zeta[None, :, None] * t[1:, None, 2:3])
-    D = np.concatenate([S[..., 0], S[..., 1]], axis=1)
-    Psi = homography_flows(q0)
+def _pass(q, A, H, zeta, B, t, kappa, w_up, w_lo):
+    """One pass in normalised coordinates: new ``zeta``, ``B``, ``t (n, 3)``, the homographies
+    re-compensated, the largest homography change, singular values of ``D_CH``,
+    well-posedness."""
+    n = len(q)
+    no_lines, no_points = np.zeros((n, 0, 3)), np.zeros((n, 0, 2))
+    # points are compensated by H^-1 * q (R^T * q with R = H^-T), lines by H^T A (R^T A, R = H)
+    D = np.hstack([_shift_matrix(q, no_lines, np.swapaxes(np.linalg.inv(H), 1, 2), zeta,
+                                 np.zeros((0, 3)), t, w_up[:0], w_lo[:0]),
+                   _shift_matrix(no_points, A, H, np.zeros(0), B, t, w_up, w_lo)])
+    Psi = np.vstack([homography_flows(q[0]), line_homography_flows(A[0], w_up, w_lo)])
     vs, D_CH, sig, E = factor_shift_matrix(D, Psi)
-    zeta, posed = _gauge_fixed_structure(E, q0, kappa)
-    Phi = np.zeros((2 * len(q0), 3))
-    Phi[:len(q0), 0] = Phi[len(q0):, 1] = -zeta
-    Phi[:, 2] = np.concatenate([q0[:, 0], q0[:, 1]]) * np.tile(zeta, 2)
-    t, dM, scale = motion_from_flows(D, D_CH, vs, Phi, Psi)
-    step = np.zeros((len(q), 3, 3))
+    zeta, B, posed = _gauge_fixed_structure(E, q[0], A[0], kappa, w_up, w_lo)
+    t, dM, scale = motion_from_flows(D, D_CH, vs, _translational_flows(q[0], A[0], zeta, B, w_up,
+                                                                        w_lo), Psi)
+    step = np.zeros((n, 3, 3))
     for k, (r, c) in enumerate(_HOMOGRAPHY_ENTRIES):
         step[:, r, c] = dM[:, k]
     H = np.einsum("fij,fjk->fik", H, np.eye(3) + step)
-    return zeta * scale, t, H, np.abs(dM).max(), sig, bool(has_rank_gap(sig) and posed)
+    return (zeta * scale, B * scale, t, H, np.abs(dM).max(), sig,
+            bool(has_rank_gap(sig) and posed))
 
 
-def _check_inputs(points_uv):
+def _check_inputs(points_uv, segments_uv):
     points_uv = np.asarray(points_uv, float)
     if points_uv.ndim != 3 or points_uv.shape[2] != 2:
         raise ValueError(f"expected points_uv of shape (n_images, n_points, 2), got "
                          f"{points_uv.shape}")
-    if points_uv.shape[0] < 4:
+    n = points_uv.shape[0]
+    if n < 4:
         raise ValueError(f"expected n_images >= 4 (three camera centres besides the reference, "
-                         f"not coplanar), got {points_uv.shape[0]}")
+                         f"not coplanar), got {n}")
     # 2 m shifts per image against 8 homography and 3 translation flows, and a unique gauge
     if points_uv.shape[1] < 8:
         raise ValueError(f"expected at least 8 points, got {points_uv.shape[1]}")
-    if not np.all(np.isfinite(points_uv)):
-        raise ValueError("points_uv contain NaN or inf (missing data is not supported)")
-    return points_uv
+    if segments_uv is None:
+        segments_uv = np.zeros((n, 0, 2, 2))
+    segments_uv = np.asarray(segments_uv, float)
+    if segments_uv.ndim != 4 or segments_uv.shape[2:] != (2, 2) or segments_uv.shape[0] != n:
+        raise ValueError(f"expected segments_uv of shape ({n}, n_lines, 2, 2), got "
+                         f"{segments_uv.shape}")
+    if np.any(np.linalg.norm(segments_uv[:, :, 1] - segments_uv[:, :, 0], axis=-1) == 0):
+        raise ValueError("every segment must have two distinct endpoints")
+    if not (np.all(np.isfinite(points_uv)) and np.all(np.isfinite(segments_uv))):
+        raise ValueError("points_uv / segments_uv contain NaN or inf (missing data is not "
+                         "supported)")
+    return points_uv, segments_uv
 
 
-def oliensis_werman_projective(points_uv, *, max_iterations=50):
-    """Projective structure and motion from points over a short uncalibrated sequence.
+def _reprojection(q, seg, H, t, zeta, B):
+    """Point reprojection errors and segment endpoint distances to the predicted lines, in the
+    normalised coordinates: ``q_i ~ H_i (q_0 - zeta t_i)``, ``A_i ~ H_i^-T (A - B (t.A) / (1 +
+    t.B))`` (eq. 3 with section 2's sign of B, ``R -> H``, ``T -> t``)."""
+    pred = np.einsum("fij,fmj->fmi", H, homogeneous(q[0])[None] - zeta[None, :, None] * t[:, None])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_points = (pred[..., :2] / pred[..., 2:] - q).ravel()
+        A0 = segment_normals(seg[0])
+        tA, tB = t @ A0.T, t @ B.T  # (n, l)
+        A = A0[None] - B[None] * (tA / (1 + tB))[..., None]
+        A = np.einsum("fij,fli->flj", np.linalg.inv(H), A)  # H^-T A
+        ends = homogeneous(seg)  # (n, l, 2, 3)
+        r_lines = (np.einsum("fli,flei->fle", A, ends)
+                   / np.linalg.norm(A[..., :2], axis=-1)[..., None]).ravel()
+    return np.concatenate([r_points, r_lines])
+
+
+def oliensis_werman_projective(points_uv, segments_uv=None, *, line_weight=1.0,
+                               max_iterations=50):
+    """Projective structure and motion from points (and lines) over a short uncalibrated
+    sequence.
 
     Parameters
     ----------
     points_uv : (n_images, n_points, 2) array
-        Pixel coordinates; image 0 is the reference. Calibrations may differ between images.
+        Pixel coordinates, ``n_points >= 8`` (they give the homographies of eq. 11); image 0 is
+        the reference. Calibrations may differ between images.
+    segments_uv : (n_images, n_lines, 2, 2) array, optional
+        Pixel endpoints of tracked line segments (only the lines need correspond).
+    line_weight : float
+        Multiplies the per-line weights of :func:`.oliensis_werman.line_weights`.
     max_iterations : int
         Passes (3.6); 1 gives the first-order estimate.
 
@@ -224,21 +285,26 @@ def oliensis_werman_projective(points_uv, *, max_iterations=50):
     -------
     ProjectiveResult
     """
-    uv = _check_inputs(points_uv)
+    uv, seg_uv = _check_inputs(points_uv, segments_uv)
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+    if not line_weight > 0:
+        raise ValueError(f"expected line_weight > 0, got {line_weight}")
     n = len(uv)
     N = similarity_normaliser(uv[0])
-    q = uv * N[0, 0] + N[:2, 2]
+    q, seg = uv * N[0, 0] + N[:2, 2], seg_uv * N[0, 0] + N[:2, 2]
+    A = segment_normals(seg)
+    w_up, w_lo, _ = line_weights(seg[0])
+    w_up, w_lo = w_up * line_weight, w_lo * line_weight
     kappa = _NORMALISED_RADIUS
     H = plane_homographies(q)
-    zeta, t = np.zeros(q.shape[1]), np.zeros((n, 3))
+    zeta, B, t = np.zeros(q.shape[1]), np.zeros((A.shape[1], 3)), np.zeros((n, 3))
     status, message = "not_converged", f"still changing after {max_iterations} passes"
     for it in range(1, max_iterations + 1):
-        zeta, t_new, H, dM, sig, well_posed = _pass(q, H, zeta, t, kappa)
+        zeta, B, t_new, H, dM, sig, well_posed = _pass(q, A, H, zeta, B, t, kappa, w_up, w_lo)
         change = max(dM, np.abs(t_new - t).max())
         t = t_new
-        worst = np.abs(np.outer(zeta, t[:, 2])).max()
+        worst = max(np.abs(np.outer(zeta, t[:, 2])).max(), np.abs(B @ t.T).max(initial=0.0))
         if not well_posed:
             status, message = "degenerate", ("the shift matrix shows no rank-3 structure, or the "
                                              "constraints leave other than the 4-parameter "
@@ -247,26 +313,22 @@ def oliensis_werman_projective(points_uv, *, max_iterations=50):
             break
         if worst >= _SMALL_MOTION_LIMIT:
             status, message = "diverged", (f"the small-motion assumption broke down: |t_z / Z| "
-                                           f"reached {worst:.2f}")
+                                           f"or |B.t| reached {worst:.2f}")
             break
         if change < _CONVERGED:
             status, message = "ok", f"converged after {it} passes"
             break
-    # back to pixels: q_i ~ N^-1 H_i N (q_0 - zeta N^-1 t_i)
-    N_inv = np.linalg.inv(N)
-    H_uv = N_inv @ H @ N
-    t_uv = t @ N_inv.T
-    pred = np.einsum("fij,fmj->fmi", H_uv, homogeneous(uv[0])[None]
-                     - zeta[None, :, None] * t_uv[:, None, :])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rep = float(np.sqrt(np.mean((pred[..., :2] / pred[..., 2:] - uv) ** 2)))
-    noise = noise_from_singular_values(sig, n - 1, 2 * q.shape[1] - 8) / N[0, 0]
+    rep = float(np.sqrt(np.mean(_reprojection(q, seg, H, t, zeta, B) ** 2))) / N[0, 0]
+    noise = noise_from_singular_values(sig, n - 1, 2 * q.shape[1] + 2 * A.shape[1] - 8) / N[0, 0]
     limit = _REPROJECTION_LIMIT * noise if np.isfinite(noise) else np.inf
     if status in ("ok", "not_converged") and rep > max(limit, _REPROJECTION_FLOOR_PX):
         status, message = "inconsistent", (f"the result reprojects with RMS {rep:.3g} px but the "
                                            f"shift matrix shows noise {noise:.3g} px: a wrong "
                                            "structure (coplanar camera centres?)")
+    # back to pixels: q_i ~ N^-1 H_i N (q_0 - zeta N^-1 t_i), B . (u, v, 1) = (N^T B) . q
+    N_inv = np.linalg.inv(N)
     return ProjectiveResult(status=status, message=message,
-                            usable=status in ("ok", "not_converged"), homographies=H_uv,
-                            t_uv=t_uv, inverse_depth=zeta, reprojection_rms_px=rep,
-                            noise_rms_px=noise, iterations=it, singular_values=sig)
+                            usable=status in ("ok", "not_converged"),
+                            homographies=N_inv @ H @ N, t_uv=t @ N_inv.T, inverse_depth=zeta,
+                            line_B_uv=B @ N, reprojection_rms_px=rep, noise_rms_px=noise,
+                            iterations=it, singular_values=sig)
