@@ -242,14 +242,16 @@ def symmetry_of(labelled_uv: np.ndarray, true_uv: np.ndarray) -> np.ndarray:
 
 
 def run_calibration(scene: dict, seed: int, swaps: float = 0.0, spurious: float = 0.0,
-                    blobs: float = 0.0, reject: bool = True, loss: str = "none") -> dict:
+                    blobs: float = 0.0, reject: bool = True, loss: str = "none",
+                    screen: bool = True) -> dict:
     """One calibration of ``scene`` (see :func:`grid_observations` for the corruptions); ``loss``
-    is :class:`calib.calibrate.CalibrationOptions`' robust loss."""
+    and ``screen`` are :class:`calib.calibrate.CalibrationOptions`' ``loss`` and ``screen_labels``."""
     sim = simulate("grid", "szeliski93-calib", tracks_only=True, seed=seed, **rig_overrides(scene))
     T = sim.truth
     obs, bad = grid_observations(T, scene["noise_px"], scene["dropout"], np.random.default_rng(seed),
                                  swaps, spurious, blobs)
-    res = calibrate(obs, CalibrationOptions(reject_sigma=3.0 if reject else None, loss=loss))
+    res = calibrate(obs, CalibrationOptions(reject_sigma=3.0 if reject else None, loss=loss,
+                                            screen_labels=screen))
     out = {"status": res.status, "message": res.message[:200], "usable": res.usable,
            "corrupted": int(bad.sum()), "frames_labelled": int(len(obs.frames_found()))}
     if not res.usable:
@@ -361,9 +363,12 @@ OUTLIER_SCENES = {
 }
 
 
-#: the calibration's corruptions: keyword of run_calibration per kind (docs/reliability.md)
-CALIBRATION_OUTLIERS = {"swapped labels": "swaps", "spurious labels": "spurious",
-                        "spurious blobs": "blobs"}
+#: the calibration's corruptions: (keyword of run_calibration, labels screened by their frame's
+#: robust homography) per kind (docs/reliability.md)
+CALIBRATION_OUTLIERS = {"swapped labels": ("swaps", True), "spurious labels": ("spurious", True),
+                        "spurious blobs": ("blobs", True),
+                        "swapped labels, unscreened": ("swaps", False),
+                        "spurious labels, unscreened": ("spurious", False)}
 #: (3-sigma rejection, robust loss) pairs measured per workflow
 DEFENCES = {"turntable": ((True, "none"), (False, "none"), (False, "cauchy"), (True, "cauchy")),
             "calibration": ((True, "none"), (False, "none"), (False, "cauchy"), (True, "cauchy"))}
@@ -382,8 +387,9 @@ def outliers(args) -> None:
                         if workflow == "turntable":
                             out = run_scan(scene, seed, "turntable", outliers=frac, reject=reject, loss=loss)
                         else:
-                            out = run_calibration(scene, seed, reject=reject, loss=loss,
-                                                  **{CALIBRATION_OUTLIERS[kind]: frac})
+                            corruption, screen = CALIBRATION_OUTLIERS[kind]
+                            out = run_calibration(scene, seed, reject=reject, loss=loss, screen=screen,
+                                                  **{corruption: frac})
                         out["cpu_s"] = time.process_time() - t0
                         rows.append({"workflow": workflow, "kind": kind, "fraction": frac, "reject": reject,
                                      "loss": loss, "seed": seed, "result": out})
@@ -418,13 +424,40 @@ def outlier_groups(data) -> dict:
 
 
 def outlier_table(data) -> str:
+    """The scan rows one per line; the calibration rows as :func:`calibration_outlier_table`."""
+    groups = outlier_groups(data)
     lines = ["| workflow | outliers | fraction | 3σ rejection | robust loss | usable | error | × clean |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for (workflow, kind, reject, loss), rows in outlier_groups(data).items():
-        unit = " σ" if workflow == "calibration" else ""
+    for (workflow, kind, reject, loss), rows in groups.items():
+        if workflow == "calibration":
+            continue
         for frac, (usable, n, m, rel) in rows.items():
             lines.append(f"| {workflow} | {kind} | {100 * frac:.0f} % | {'yes' if reject else 'no'} | "
-                         f"{loss} | {usable}/{n} | {m:.3g}{unit} | {rel:.2f} |")
+                         f"{loss} | {usable}/{n} | {m:.3g} | {rel:.2f} |")
+    return "\n".join(lines) + "\n\n" + calibration_outlier_table(groups)
+
+
+def calibration_outlier_table(groups) -> str:
+    """One row per (corruption, fraction), one column per defence: ``× clean (error in clean σ)``,
+    with the usable count where not every seed was."""
+    defences = DEFENCES["calibration"]
+    names = [("3σ" if reject else "no rejection") + ("" if loss == "none" else f" + {loss}")
+             for reject, loss in defences]
+    lines = ["| calibration | fraction | " + " | ".join(names) + " |",
+             "| --- | --- | " + " | ".join("---" for _ in names) + " |"]
+    for kind in CALIBRATION_OUTLIERS:
+        present = [groups.get(("calibration", kind, reject, loss)) for reject, loss in defences]
+        if not any(present):
+            continue
+        for frac in OUTLIER_FRACTIONS:
+            cells = []
+            for rows in present:
+                if not rows or frac not in rows:
+                    cells.append("-")
+                    continue
+                usable, n, m, rel = rows[frac]
+                cells.append(f"{rel:.2f}× ({m:.2g} σ)" + ("" if usable == n else f", {usable}/{n} usable"))
+            lines.append(f"| {kind} | {100 * frac:.0f} % | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -92,6 +92,9 @@ class CalibrationOptions:
         The engine's robust loss in every solve (:class:`reconstruct.engine.SolveOptions`).
     loss_scale_px : float
         Where the loss starts to bend, pixels (the observations are whitened with 1 px).
+    screen_labels : bool
+        Leave out of every solve the labelled dots off their frame's robust homography
+        (:func:`calib.grid.off_homography`); False leaves the outliers to the solver's defences.
     max_iterations : int
         LM iterations per robust round.
     min_frames : int
@@ -116,6 +119,7 @@ class CalibrationOptions:
     reject_sigma: float | None = 3.0
     loss: str = "none"
     loss_scale_px: float = 1.0
+    screen_labels: bool = True
     max_iterations: int = 100
     min_frames: int = 1
     f_init_px: float | None = None
@@ -720,7 +724,8 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     """
     options = CalibrationOptions() if options is None else options
     options.check()
-    off = np.array([off_homography(uv, observations.target) for uv in observations.uv])
+    off = np.array([off_homography(uv, observations.target) if options.screen_labels
+                    else np.zeros(observations.target.n_dots, bool) for uv in observations.uv])
     # the solve sees only the dots on their frame's robust homography (init and LM alike)
     obs = replace(observations, uv=np.where(off[:, :, None], np.nan, observations.uv))
     frames = obs.frames_found()

@@ -183,3 +183,33 @@ def test_a_frame_of_another_sequence_is_flagged(faulty_calibration):
     # are not turned by 90 degrees (which gave -40 for 50); 0.1 deg as above
     assert js["angles_deg"][5] == pytest.approx(truth["angles_deg"][5], abs=0.1)
 
+
+
+# -- gross outliers in the dot detections --------------------------------------------------------------
+
+@pytest.mark.parametrize("corruption", ["blobs", "spurious", "swaps"])
+def test_ten_percent_bad_dots_leave_the_calibration_near_the_clean_one(corruption):
+    """10 % spurious blobs among the detections (labelled through calib.grid.track_grid), or 10 %
+    of the labelled dots moved anywhere or swapped with a neighbour: the calibration stays within
+    3 of its standard deviations of the truth, as the clean one does (bench: docs/reliability.md)."""
+    scene = robustness.OUTLIER_SCENES["calibration"]
+    clean = robustness.run_calibration(scene, 0)
+    dirty = robustness.run_calibration(scene, 0, **{corruption: 0.10})
+    assert clean["usable"] and dirty["usable"], dirty
+    # within 3 of the clean case's standard deviations per parameter, as in the envelope test (the
+    # dirty run's own sigma would not do: outliers left in inflate it); the unscreened
+    # least-squares solve of the same spurious labels (below) misses this by hundreds
+    assert max(_in_clean_sigmas(dirty, clean)) < 3.0, _in_clean_sigmas(dirty, clean)
+
+
+def _in_clean_sigmas(run, clean):
+    return [abs(run["errors"][k]) / clean["sigma"][k] for k in clean["sigma"]]
+
+
+def test_without_screening_spurious_labels_spoil_the_least_squares_solve():
+    """The same 10 % spurious labels left to a least-squares solve without rejection: the error is
+    far beyond 3 clean sigmas, so the test above measures the screening, not an easy draw."""
+    scene = robustness.OUTLIER_SCENES["calibration"]
+    clean = robustness.run_calibration(scene, 0)
+    plain = robustness.run_calibration(scene, 0, spurious=0.10, reject=False, screen=False)
+    assert not plain["usable"] or max(_in_clean_sigmas(plain, clean)) > 10.0, plain
