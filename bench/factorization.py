@@ -192,48 +192,71 @@ def camera_matrices_varying(rng, n_images):
 
 
 def run_ow_projective(seed, trials):
-    print(f"\nOliensis-Werman, uncalibrated (section 4), 11 images, 28 points, focal lengths "
-          f"900-1100 px changing per image, {trials} sequences per noise level (medians). Z: "
-          "fractional error after fitting the ambiguity 1/Z -> d/Z + a u + b v + c; epipole: "
+    print(f"\nOliensis-Werman, uncalibrated (section 4), 11 images, focal lengths 900-1100 px "
+          f"changing per image, {trials} sequences per noise level (medians over all, refused "
+          "ones included). Z: fractional error after fitting the ambiguity 1/Z -> d/Z + a u + "
+          "b v + c (lines: their inverse depth at the reference endpoints, same fit); epipole: "
           "angle between t_i and K_0 T_i; beside it the calibrated algorithm on the same "
-          "sequences (given the true K)\n")
-    print("| noise (px) | projective: Z | epipole (deg) | reprojection / noise | usable | "
-          "calibrated: Z | epipole (deg) | usable |\n| --- | --- | --- | --- | --- | --- | --- | "
-          "--- |")
+          "sequences (given the true K), measured the same way\n")
+    print("| noise (px) | features | projective: Z | Z lines | epipole (deg) | reprojection / "
+          "noise | usable | calibrated: Z | Z lines | epipole (deg) | usable |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    subsets = (("28 points", 28, 0), ("14 points + 14 lines", 14, 14))
     for sigma_px in (0.5, 1.0, 2.0):
         rng = np.random.default_rng(seed)
-        rows = {"p": [], "c": []}
-        usable = {"p": 0, "c": 0}
+        rows = {(label, m): [] for label, _, _ in subsets for m in "pc"}
+        usable = dict.fromkeys(rows, 0)
         for _ in range(trials):
-            q, _, truth = perspective_sequence(rng, 11, 28, 0, 0.0)
+            q, seg, truth = perspective_sequence(rng, 11, 28, 14, 0.0)
             Ks = camera_matrices_varying(rng, 11)
             uv = np.einsum("fij,fmj->fmi", Ks, ow.homogeneous(q))[..., :2]
             uv = uv + rng.normal(0, sigma_px, uv.shape)
-            res = owp.oliensis_werman_projective(uv)
-            usable["p"] += res.usable
-            rows["p"].append(projective_errors(res.inverse_depth, res.t_uv, truth, Ks[0], uv[0])
-                             + [res.reprojection_rms_px / sigma_px])
-            xy = np.einsum("fij,fmj->fmi", np.linalg.inv(Ks), ow.homogeneous(uv))[..., :2]
-            cal = ow.oliensis_werman(xy)
-            usable["c"] += cal.usable
-            rows["c"].append(projective_errors(1 / cal.points[:, 2], cal.c_cam_in_ref,
-                                               truth, np.eye(3), xy[0]))
-        p, c = np.median(rows["p"], axis=0), np.median(rows["c"], axis=0)
-        print(f"| {sigma_px} | {p[0]:.3g} | {p[1]:.3g} | {p[2]:.3g} | {usable['p']}/{trials} | "
-              f"{c[0]:.3g} | {c[1]:.3g} | {usable['c']}/{trials} |")
+            seg_uv = np.einsum("fij,flej->flei", Ks, ow.homogeneous(seg))[..., :2]
+            seg_uv = seg_uv + rng.normal(0, sigma_px, seg_uv.shape)
+            K_inv = np.linalg.inv(Ks)
+            xy = np.einsum("fij,fmj->fmi", K_inv, ow.homogeneous(uv))[..., :2]
+            seg_xy = np.einsum("fij,flej->flei", K_inv, ow.homogeneous(seg_uv))[..., :2]
+            for label, n_p, n_l in subsets:
+                sub = dict(truth, Q=truth["Q"][:n_p], B=truth["B"][:n_l])
+                lines_uv, lines_xy = (seg_uv[:, :n_l], seg_xy[:, :n_l]) if n_l else (None, None)
+                res = owp.oliensis_werman_projective(uv[:, :n_p], lines_uv)
+                usable[(label, "p")] += res.usable
+                rows[(label, "p")].append(projective_errors(
+                    res.inverse_depth, res.line_B_uv, res.t_uv, sub, Ks[0], uv[0, :n_p],
+                    seg_uv[0, :n_l], K_inv[0]) + [res.reprojection_rms_px / sigma_px])
+                cal = ow.oliensis_werman(xy[:, :n_p], lines_xy)
+                usable[(label, "c")] += cal.usable
+                rows[(label, "c")].append(projective_errors(
+                    1 / cal.points[:, 2], cal.line_B, cal.c_cam_in_ref, sub, np.eye(3),
+                    xy[0, :n_p], seg_xy[0, :n_l], np.eye(3)))
+        for label, _, n_l in subsets:
+            p, c = (np.median(rows[(label, m)], axis=0) for m in "pc")
+            zl = (f"{p[1]:.3g}", f"{c[1]:.3g}") if n_l else ("-", "-")
+            print(f"| {sigma_px} | {label} | {p[0]:.3g} | {zl[0]} | {p[2]:.3g} | {p[3]:.3g} | "
+                  f"{usable[(label, 'p')]}/{trials} | {c[0]:.3g} | {zl[1]} | {c[2]:.3g} | "
+                  f"{usable[(label, 'c')]}/{trials} |")
 
 
-def projective_errors(inverse_depth, t, truth, K0, uv0):
-    """[fractional error of Z after the 4-parameter ambiguity (median over points), mean angle
-    in degrees between t_i and K_0 T_i]."""
+def projective_errors(inverse_depth, B, t, truth, K0, uv0, seg_uv0, K0_inv):
+    """[fractional error of Z after the 4-parameter ambiguity (median over points), the same for
+    the lines' inverse depths -B.(u, v, 1) at the reference endpoints (NaN without lines), mean
+    angle in degrees between t_i and K_0 T_i]. ``truth["B"]`` is in calibrated coordinates:
+    ``K0_inv`` maps the endpoints there."""
     zt = 1 / truth["Q"][:, 2]
     A = np.column_stack([zt, ow.homogeneous(uv0)])
     coef = np.linalg.lstsq(A, inverse_depth, rcond=None)[0]
     Z = np.median(np.abs(inverse_depth - A @ coef) / np.abs(coef[0] * zt))
+    Z_lines = np.nan
+    if len(B):
+        ends = ow.homogeneous(seg_uv0)  # (l, 2, 3)
+        z_line = -np.einsum("li,lei->le", truth["B"], ends @ K0_inv.T)
+        z_est = -np.einsum("li,lei->le", B, ends)
+        Z_lines = np.median(np.abs(z_est - coef[0] * z_line - ends @ coef[1:])
+                            / np.abs(coef[0] * z_line))
     t_true = truth["T"][1:] @ K0.T
     t = t[1:] * np.sign(np.sum(t[1:] * t_true, 1))[:, None]
     ang = np.arctan2(np.linalg.norm(np.cross(t, t_true), axis=1), np.sum(t * t_true, 1))
-    return [Z, float(np.degrees(ang).mean())]
+    return [Z, Z_lines, float(np.degrees(ang).mean())]
 
 
 def max_shift_px(truth, K):
