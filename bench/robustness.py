@@ -465,10 +465,13 @@ def outlier_figure(data, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for (workflow, kind, reject, loss), rows in outlier_groups(data).items():
+    groups = outlier_groups(data)
+    fig, ax = plt.subplots(figsize=(11.0, 5.0))
+    colours = plt.get_cmap("tab20" if len(groups) > 10 else "tab10").colors
+    for k, ((workflow, kind, reject, loss), rows) in enumerate(groups.items()):
         fr = [100 * f for f in rows]
         ax.plot(fr, [v[3] for v in rows.values()], marker="o", ls="-" if reject else ":",
+                color=colours[k % len(colours)],
                 label=f"{workflow}, {kind}, {'3σ rejection' if reject else 'no rejection'}"
                       + ("" if loss == "none" else f", {loss} loss"))
     ax.axhline(1.2, color="grey", lw=1, ls="--")
@@ -476,9 +479,9 @@ def outlier_figure(data, path: Path) -> None:
     ax.set_xlabel("gross outliers, % of observations")
     ax.set_ylabel("error / error of the clean case")
     ax.set_title("Outliers: error against the clean case (RMS over seeds; dashed 1.2x)", fontsize=10)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
 
 
 def ratio(records) -> str:
