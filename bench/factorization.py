@@ -22,7 +22,10 @@ recomputation; the uncalibrated variant (section 4) on the same kind of sequence
 cameras whose focal length changes per image; and the intensity variant (section 3.4) on
 ray-traced image sequences of a textured sphere against motion size and noise.
 
-Usage: ``python bench/factorization.py [--part qk|ow|ow-bas-relief|ow-direct|ow-projective|all]
+Tomasi--Kanade with missing points (``--part tk``): orthographic scenes, random dropouts and
+turntable-like bands of visibility.
+
+Usage: ``python bench/factorization.py [--part qk|tk|ow|ow-bas-relief|ow-direct|ow-projective|all]
 [--trials N] [--seed S]``; prints markdown tables.
 """
 
@@ -361,11 +364,59 @@ def run_qk(args):
 
 
 
+def orthographic_tracks(rng, n_views, n_points, sigma):
+    """Points in a 100-unit cube, orthographic cameras turning ~20 deg (random axes), as the
+    Tomasi-Kanade tests; returns (uv (n_views, n_points, 2) with noise, true points)."""
+    X = rng.uniform(-50, 50, (n_points, 3))
+    R = Rotation.from_rotvec(rng.normal(0, 0.35, (n_views, 3))).as_matrix()
+    uv = np.einsum("fij,pj->fpi", R[:, :2], X) + rng.uniform(200, 300, (n_views, 1, 2))
+    return uv + rng.normal(0, sigma, uv.shape), X
+
+
+def run_tk_missing(seed, trials):
+    """Tomasi-Kanade with missing points: random dropouts (10 views, 50 points) and turntable-like
+    bands (each point seen in w consecutive of 16 views, 60 points), 1 px Gaussian noise and none."""
+    from reconstruct.align import align_similarity
+    from reconstruct.factorization.tomasi_kanade import tomasi_kanade
+    print(f"\nTomasi-Kanade with missing points, {trials} scenes per row: mean 3D RMS after the "
+          "best similarity (object of size 100), mean estimated sigma, median alternations, "
+          "scenes not converged\n")
+    print("| visibility | missing | 3D RMS, 0 px | 3D RMS, 1 px | sigma estimate, 1 px | "
+          "alternations, 1 px | not converged |\n| --- | --- | --- | --- | --- | --- | --- |")
+    cases = [("random", p) for p in (0.0, 0.2, 0.4, 0.6)] + [("bands", w) for w in (12, 8, 6)]
+    for kind, value in cases:
+        rng = np.random.default_rng(seed)
+        err, sig, its, bad, frac = {0.0: [], 1.0: []}, [], [], 0, []
+        for _ in range(trials):
+            n_views, n_points = (10, 50) if kind == "random" else (16, 60)
+            if kind == "random":
+                seen = rng.uniform(size=(n_views, n_points)) >= value
+                seen[:, seen.sum(axis=0) < 2] = True
+            else:
+                start = rng.permutation(np.arange(n_points) * (n_views - value + 1) // n_points)
+                f = np.arange(n_views)[:, None]
+                seen = (f >= start) & (f < start + value)
+            frac.append(1 - seen.mean())
+            state = rng.bit_generator.state
+            for sigma in (0.0, 1.0):
+                rng.bit_generator.state = state        # the same scene with and without noise
+                uv, X = orthographic_tracks(rng, n_views, n_points, sigma)
+                res = tomasi_kanade(np.where(seen[..., None], uv, np.nan))
+                err[sigma].append(align_similarity(res.points, X, allow_reflection=True).rms)
+                if sigma:
+                    sig.append(res.sigma_px)
+                    its.append(res.alternations)
+                    bad += res.status == "not_converged"
+        label = "random" if kind == "random" else f"bands of {value} of 16 views"
+        print(f"| {label} | {np.mean(frac):.2f} | {np.mean(err[0.0]):.2g} | "
+              f"{np.mean(err[1.0]):.3f} | {np.mean(sig):.3f} | {np.median(its):g} | {bad} |")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=50, help="random scenes per cell")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--part", choices=("qk", "ow", "ow-bas-relief", "ow-direct",
+    parser.add_argument("--part", choices=("qk", "tk", "ow", "ow-bas-relief", "ow-direct",
                                            "ow-projective", "all"), default="all")
     args = parser.parse_args(argv)
     if args.trials < 1:
@@ -373,6 +424,8 @@ def main(argv=None):
         return 2
     if args.part in ("qk", "all"):
         run_qk(args)
+    if args.part in ("tk", "all"):
+        run_tk_missing(args.seed, args.trials)
     if args.part in ("ow", "all"):
         run_ow(args.seed, args.trials)
     if args.part in ("ow-bas-relief", "all"):

@@ -2,9 +2,10 @@
 
     python bench/initialisers.py --seeds 5 > table.md
 
-For the paper's sphere (96 points, all tracked) and cube-lines (15 segments) presets, turntable
-and free motion, narrow (8 frames, 7-28 deg in all) and wide (> 60 deg) sequences, zero and 0.5 px
-noise, every seed runs:
+For the paper's sphere (96 points, all tracked), the sphere with partial tracks (``sphere-partial``:
+points turning away are not seen, and 10 % of the rest dropped) and cube-lines (15 segments)
+presets, turntable and free motion, narrow (8 frames, 7-28 deg in all) and wide (> 60 deg)
+sequences, zero and 0.5 px noise, every seed runs:
 
 * ``plane, sfm``: :func:`reconstruct.sfm.reconstruct` as the product runs it (flat start, depth
   check; more than 12 frames go through the incremental scheme of section 8.1). Points only.
@@ -38,11 +39,16 @@ SIGMA_PX = 0.5
 MAX_ITERATIONS = 100
 
 
+# partial tracks: points turn away from the camera (the preset sees all) and 10 % more are dropped
+PARTIAL = dict(visibility="normal", dropout=0.1)
+
+
 def sim_case(kind: str, frames: int, step_deg: float, noise: float, seed: int):
-    """(features, camera, true points in model point order)."""
-    if kind == "sphere":
+    """(features, camera, true points indexed by track id, or for segments in model order)."""
+    if kind.startswith("sphere"):
         sim = simulate("object", "szeliski93-sphere", tracks_only=True, frames=frames,
-                       step_deg=step_deg, noise=noise, seed=seed)
+                       step_deg=step_deg, noise=noise, seed=seed,
+                       **(PARTIAL if kind == "sphere-partial" else {}))
         t = sim.tracks
         features = Tracks(t[:, 0].astype(np.int64), t[:, 1].astype(np.int64), t[:, 2:4])
         truth = np.asarray(sim.truth["points"])
@@ -79,6 +85,8 @@ def run_batch(method, features, camera, truth, mode):
     inputs = (segment_problem_inputs(tracks=features, sigma_px=SIGMA_PX) if isinstance(features, Tracks)
               else segment_problem_inputs(segments=features, sigma_px=SIGMA_PX))
     motion = "turntable" if mode == "turntable" else "rigid"
+    if isinstance(features, Tracks):
+        truth = truth[inputs.track_ids]      # tracks seen once are not in the model
     init = initial_params(method, features, camera, build_model(inputs, motion, "p2"))
     if not init.usable:
         return dict(usable=False, status=init.status)
@@ -94,8 +102,9 @@ def run_batch(method, features, camera, truth, mode):
 
 def methods_for(kind):
     common = ["plane, batch"]
-    factor = ["tomasi-kanade", "oliensis"] if kind == "sphere" else ["quan-kanade", "oliensis"]
-    return (["plane, sfm"] if kind == "sphere" else []) + common + factor
+    sphere = kind.startswith("sphere")
+    factor = ["tomasi-kanade", "oliensis"] if sphere else ["quan-kanade", "oliensis"]
+    return (["plane, sfm"] if sphere else []) + common + factor
 
 
 def run_case(kind, mode, frames, step_deg, noise, seeds):
@@ -137,6 +146,10 @@ CASES = [  # kind, mode, frames, step_deg
     ("sphere", "turntable", 16, 5.0), ("sphere", "turntable", 24, 4.0), ("sphere", "turntable", 36, 5.0),
     ("sphere", "free", 8, 1.0), ("sphere", "free", 8, 4.0),
     ("sphere", "free", 16, 5.0), ("sphere", "free", 24, 4.0), ("sphere", "free", 36, 5.0),
+    ("sphere-partial", "turntable", 8, 4.0), ("sphere-partial", "turntable", 16, 5.0),
+    ("sphere-partial", "turntable", 36, 5.0),
+    ("sphere-partial", "free", 8, 4.0), ("sphere-partial", "free", 16, 5.0),
+    ("sphere-partial", "free", 36, 5.0),
     ("cube", "turntable", 8, 4.0), ("cube", "turntable", 16, 5.0),
     ("cube", "free", 8, 4.0), ("cube", "free", 16, 5.0),
 ]
@@ -146,7 +159,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.5])
-    ap.add_argument("--scene", choices=("sphere", "cube"), nargs="+", default=["sphere", "cube"])
+    ap.add_argument("--scene", choices=("sphere", "sphere-partial", "cube"), nargs="+",
+                    default=["sphere", "sphere-partial", "cube"])
     args = ap.parse_args(argv)
     print("| scene | motion | frames x step = total (deg) | noise (px) | start | usable | iterations "
           "| probe | start 3D RMS | final 3D RMS | wrong |")
