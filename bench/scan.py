@@ -304,8 +304,11 @@ def blob_radius_px(truth: dict) -> float:
     return truth["blob_radius"] * truth["K"][0][0] / truth["distance"]
 
 
-def turn360_trackers(truth: dict, min_length: int) -> dict:
+def turn360_trackers(truth: dict, min_span_deg: float) -> dict:
     """The tracker settings compared by ``turn360``: ``{name: (function, options)}``.
+
+    The tuned trackers keep tracks of at least ``min_span_deg / step`` frames (at least 2): a
+    track over a short arc pins its point's depth only loosely.
 
     ``klt`` is the command's default; the others set their scale from the blob radius ``r`` in
     pixels as docs/tracking.md recommends: KLT with a Shi–Tomasi block of the blob diameter, the
@@ -318,6 +321,7 @@ def turn360_trackers(truth: dict, min_length: int) -> dict:
                                       track_monotonicity)
     r = blob_radius_px(truth)
     step_deg = float(np.mean(np.abs(np.diff(truth["angles_deg"]))))
+    min_length = max(2, int(round(min_span_deg / step_deg)))
     s = round(0.4 * r, 1)
     block = 2 * int(round(r)) + 1
     mono = MonotonicityOptions(sigma_low_px=s, sigma_high_px=3 * s, max_blob_px=40, max_disp_px=3.0,
@@ -352,7 +356,7 @@ def turn360(args):
     P = np.array(T["points"])
     size = T["shape"]["size"]
     true_step = float(np.mean(np.diff(T["angles_deg"])))
-    trackers = turn360_trackers(T, args.min_length)
+    trackers = turn360_trackers(T, args.min_span_deg)
     results, figs = [], []
     for name in args.trackers:
         tracker, options = trackers[name]
@@ -372,6 +376,7 @@ def turn360(args):
             res = reconstruct(tracks, camera, SfmOptions(mode="turntable", refine_camera=refine),
                               truth_points=truth_points)
             row = {"tracker": name, "camera": camera_name, "status": res.status,
+                   "min_length": options.min_length,
                    "track_cpu_s": track_cpu, "solve_cpu_s": time.process_time() - t0,
                    "tracks": int(tracks.n_tracks), "track_classes": counts,
                    "tracks_matched_to_truth": len(matched), "object_size": size,
@@ -420,8 +425,8 @@ def main(argv=None):
     r.add_argument("--figure", default=None)
     r.add_argument("--trackers", nargs="+", default=["klt", "klt-blob", "mono", "mono-dark"],
                    choices=["klt", "klt-blob", "mono", "mono-dark", "mono-velocity"])
-    r.add_argument("--min-length", type=int, default=8,
-                   help="shortest track kept by the tuned trackers (frames)")
+    r.add_argument("--min-span-deg", type=float, default=40.0,
+                   help="shortest turn a track of the tuned trackers must span (8 frames of 5 deg)")
     r.add_argument("--no-guess", dest="guess", action="store_false",
                    help="camera known only (skip the run with the camera estimated)")
     args = ap.parse_args(argv)

@@ -22,11 +22,12 @@ ends at the first frame where its feature is not found again.
    ``max_curvature_ratio`` apart (edges and ridges). A blob's position is its centroid (the paper),
    or, with ``subpixel=True`` (default, beyond the paper), that quadratic's vertex, kept only if it
    lies within one pixel.
-5. Linking: each track's position is predicted from its last velocity (zero for a new track;
-   ``predict="velocity"``), or, with ``predict="flow"`` (beyond the paper), by pyramidal
-   Lucas–Kanade flow of the image at the track's last position, which follows steps larger than
-   the blob spacing; a prediction and a blob of the same polarity are joined if each is the
-   other's nearest within ``max_disp_px``. Unmatched blobs start new tracks.
+5. Linking (the paper names no rule): each track's next position is predicted by pyramidal
+   Lucas–Kanade flow of the image at its last position (``predict="flow"``, the default), which
+   follows steps larger than the blob spacing, or from its last velocity (zero for a new track;
+   ``predict="velocity"``, nearest-neighbour linking as in Kories & Zimmermann); a prediction and
+   a blob of the same polarity are joined if each is the other's nearest within ``max_disp_px``.
+   Unmatched blobs start new tracks.
 
 **KLT tracker**: OpenCV's Shi–Tomasi corners (``goodFeaturesToTrack``, on whole pixels:
 ``cornerSubPix`` is not used because on blob-like features it walks up to 3 px off the centre),
@@ -294,10 +295,10 @@ class MonotonicityOptions:
         Largest distance between a track's prediction and its next blob, pixels, ``> 0``.
     min_length : int
         Shortest track kept, in frames, ``>= 2``.
-    predict : {"velocity", "flow"}
-        How a track's next position is predicted: its last velocity (zero for a new track), or
-        pyramidal Lucas–Kanade flow of the image (window ``flow_win_px``, 3 pyramid levels),
-        falling back to the velocity where the flow fails.
+    predict : {"flow", "velocity"}
+        How a track's next position is predicted: pyramidal Lucas–Kanade flow of the image
+        (window ``flow_win_px``, 3 pyramid levels; the last velocity where the flow fails), or its
+        last velocity (zero for a new track).
     flow_win_px : int
         Lucas–Kanade window for ``predict="flow"``, pixels, odd ``>= 5``.
     max_accel_px : float or None
@@ -314,7 +315,7 @@ class MonotonicityOptions:
     subpixel: bool = True
     max_disp_px: float = 4.0
     min_length: int = 2
-    predict: str = "velocity"
+    predict: str = "flow"
     flow_win_px: int = 21
     max_accel_px: float | None = None
 

@@ -90,8 +90,8 @@ def test_false_track_filters_remove_truth_classified_bad_tracks(small_cube):
     images, truth = small_cube
     # Linking by the last velocity needs a radius above the 6.5 px step, so new tracks often
     # take a neighbour: measured 22 tracks that jump between features, 24 that slide off their point.
-    paper = track_classes(images, truth, max_disp_px=8.0)
-    split = track_classes(images, truth, max_disp_px=8.0, max_accel_px=2.0)
+    paper = track_classes(images, truth, max_disp_px=8.0, predict="velocity")
+    split = track_classes(images, truth, max_disp_px=8.0, predict="velocity", max_accel_px=2.0)
     flow = track_classes(images, truth, max_disp_px=2.0, predict="flow")
     assert paper["jumps"] >= 10 and paper["slides"] >= 10
     # the jump split cuts switches into pieces that each follow one feature (measured 22 -> 2
