@@ -1,6 +1,6 @@
 """Line segments and projective structure: the paper's figures 12, 13a and 13b, and images to 3D.
 
-    .venv/bin/python bench/lines.py [tracks cube segments projective images]
+    .venv/bin/python bench/lines.py [tracks cube segments projective images upgrade]
 
 writes docs/images/lines_*.png and prints the numbers (all parts without arguments).
 
@@ -12,7 +12,8 @@ writes docs/images/lines_*.png and prints the numbers (all parts without argumen
 3. projective vs Euclidean (free and turntable motion) on the sphere at 1 deg, error after
    projective alignment (figure 13b), over seeds and noise levels; iterations to reach 1.1x the
    final error.
-4. rendered cube sequence -> LSD -> matching -> 3D segments.
+4. rendered cube sequence -> LSD -> matching -> 3D segments, against exact tracks at the same noise.
+5. cube lines: the right-angle and the known-calibration upgrades of the projective structure.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, detect
                                label_with_truth, match_segments, point_to_line_3d,
                                reconstruct_segments, segment_problem_inputs,
                                segments_from_point_pairs)
-from reconstruct.projective import reconstruct_projective  # noqa: E402
+from reconstruct.projective import (euclidean_from_projective, reconstruct_projective,  # noqa: E402
+                                    upgrade_known_calibration, upgrade_right_angles)
 from reconstruct.sfm import Camera  # noqa: E402
 from reconstruct.tracks import Segments, Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
@@ -267,8 +269,59 @@ def images_to_segments(noise_seeds=range(1, 6)):
     fig.savefig(OUT / "lines_images_to_3d.png", dpi=110)
 
 
+#: the cube preset's edges by direction and the perpendicular pairs of directions (right angles)
+CUBE_GROUPS = [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]]
+CUBE_RIGHT_ANGLES = [(0, 1), (1, 2), (0, 2)]
+
+
+def upgrades(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4), refine_iterations=200):
+    """Cube lines (8 frames, 4 deg, 10 % slide): projective recovery, then the right-angle upgrade
+    (with square pixels; the normalising camera 30 % off in f, 25 px off in pp), refined by
+    free-motion Euclidean bundle adjustment with the intrinsics it recovered, and the
+    known-calibration upgrade (true camera) refined with the true camera; against the direct
+    free-motion and turntable solves (true camera).
+    3D error: RMS endpoint-to-true-line distance after the best similarity (cube side 100)."""
+    for noise in noises:
+        rows = {}
+        for seed in seeds:
+            segs, truth = cube(noise, 0.1, seed)
+            cam = camera_of(truth)
+            guess = Camera(1.3 * cam.f_px, (cam.pp[0] + 20, cam.pp[1] - 15), cam.q_cam_table, cam.t_cam_table)
+            inp = segment_problem_inputs(segs, sigma_px=max(noise, 0.1))
+            lt = LineTruth.from_sim_truth(truth)
+            ends = lt.segments[inp.segment_ids]
+
+            def err(points):
+                return align_to_lines(points[inp.endpoint_index()], ends).rms_lines
+
+            for name, c, up in (("right angles", guess, upgrade_right_angles),
+                                ("calibration", cam, lambda pr, *_: upgrade_known_calibration(pr))):
+                pr = reconstruct_projective(inp, c, 100)
+                u = up(pr, CUBE_GROUPS, CUBE_RIGHT_ANGLES)
+                if u.status != "ok":
+                    print(f"upgrade cube sigma {noise} seed {seed}: {name}: {u.status}: {u.message}")
+                    rows.setdefault(name, []).append((np.nan, np.nan, -1, np.nan))
+                    continue
+                # the right-angle path refines with the intrinsics it recovered, not the true ones
+                c_ref = cam if u.K is None else Camera(
+                    c.f_px * float(np.median(u.K[:, 0, 0])),
+                    tuple(np.median(u.K[:, :2, 2], axis=0) * c.f_px + np.asarray(c.pp)),
+                    cam.q_cam_table, cam.t_cam_table)
+                ref = euclidean_from_projective(u, inp, c_ref, refine_iterations, truth=lt)
+                rows.setdefault(name, []).append((err(u.points), ref.history[-1]["err3d_lines"],
+                                                  ref.iterations, 100 * (c_ref.f_px / cam.f_px - 1)))
+            for name, mode in (("free (flat start)", "free"), ("turntable", "turntable")):
+                r = reconstruct_segments(inp, cam, LineSfmOptions(mode, max_iterations=refine_iterations), truth=lt)
+                rows.setdefault(name, []).append((np.nan, r.history[-1]["err3d_lines"], r.iterations, np.nan))
+        for name, r in rows.items():
+            r = np.array(r)
+            print(f"upgrade cube sigma {noise}: {name}: linear {np.round(r[:, 0], 3).tolist()}, refined "
+                  f"{np.round(r[:, 1], 3).tolist()} in {r[:, 2].astype(int).tolist()} it, f error % "
+                  f"{np.round(r[:, 3], 2).tolist()}", flush=True)
+
+
 PARTS = {"tracks": fig_tracks, "cube": fig_cube, "segments": fig_points_vs_segments,
-         "projective": fig_projective, "images": images_to_segments}
+         "projective": fig_projective, "images": images_to_segments, "upgrade": upgrades}
 
 if __name__ == "__main__":
     OUT.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,9 @@ a 3D projective transform (15 dof), of which frame 0 fixes 11; the other 4 are l
   ``Q`` from ``P_j Q P_jᵀ ∝ I`` (normalised cameras of a calibrated camera), linear in ``Q``,
   rank 3 enforced, ``Q = G diag(1, 1, 1, 0) Gᵀ``; then :func:`euclidean_from_projective` refines the
   upgraded structure by Euclidean bundle adjustment (free motion).
+* Upgrade with known right angles (:func:`upgrade_right_angles`): the plane at infinity from the
+  vanishing points of parallel segments, then the absolute conic from perpendicular directions
+  and square pixels; the intrinsics are recovered.
 """
 
 from __future__ import annotations
@@ -372,7 +375,7 @@ def _rq_cameras(P: np.ndarray):
         k, r = rq(Pj[:, :3])
         D = np.diag(np.sign(np.diag(k)))
         k, r = k @ D, D @ r
-        t.append(np.linalg.solve(k, Pj[:, 3]) / k[2, 2])
+        t.append(np.linalg.solve(k, Pj[:, 3]))
         K.append(k / k[2, 2])
         R.append(r)
     return np.array(K), np.array(R), np.array(t)

@@ -195,8 +195,12 @@ def test_right_angle_upgrade_is_exact_up_to_similarity_with_a_wrong_camera():
     f = up.K[:, 0, 0] * guess.f_px
     pp = up.K[:, :2, 2] * guess.f_px + np.asarray(guess.pp)
     assert np.max(np.abs(f / cam.f_px - 1)) < 1e-6 and np.max(np.abs(pp - cam.pp)) < 1e-3
-    # rotations orthonormal
+    # rotations orthonormal, and K [R | t] is the upgraded camera P G (up to scale), to rounding
     assert np.max(np.abs(np.einsum("jab,jcb->jac", up.R_cam_obj, up.R_cam_obj) - np.eye(3))) < 1e-9
+    KRt = up.K @ np.concatenate([up.R_cam_obj, up.t_cam_obj[:, :, None]], axis=2)
+    PG = pr.cameras() @ up.G
+    unit = lambda A: A / np.linalg.norm(A, axis=(1, 2))[:, None, None] * np.sign(A[:, 2, 3])[:, None, None]
+    assert np.max(np.abs(unit(KRt) - unit(PG))) < 1e-9
     # right angles alone fix only 3 of the absolute conic's 5 degrees of freedom on a cube
     alone = upgrade_right_angles(pr, CUBE_GROUPS, CUBE_RIGHT_ANGLES, square_pixels=False)
     assert alone.status == "degenerate" and "5 needed" in alone.message
