@@ -119,3 +119,24 @@ def test_refuses_to_overwrite_an_input(sequence, capsys):
     code, err = _run(capsys, d, *GRID, "--out", d / "frame_000.png")
     assert code == 2 and "input" in err
     assert (d / "frame_000.png").read_bytes() == before
+
+
+def test_a_foreign_frame_is_rejected_and_the_robust_loss_runs(sequence, tmp_path, capsys):
+    """Frame 2 replaced by one of another sequence (tilt 120 deg): with --motion turntable (the
+    default) it is skipped with its reason in calib.json; --loss cauchy reaches the solver and the
+    other frames calibrate as before."""
+    d, truth = sequence
+    images = tmp_path / "images"
+    shutil.copytree(d, images, ignore=shutil.ignore_patterns("*.json"))
+    other = simulate("grid", "szeliski93-calib", frames=4, **dict(RIG, tilt_deg=120.0, step_deg=25.0))
+    cv2.imwrite(str(images / "frame_002.png"), other.images[2])
+    out = tmp_path / "calib.json"
+    code, err = _run(capsys, images, *GRID, "--out", out, "--loss", "cauchy", "--loss-scale", "0.5")
+    assert code == 0, err
+    calib = json.loads(out.read_text())
+    assert calib["frame_status"][2].startswith("rejected: no turntable turn of frame 1"), calib["frame_status"]
+    assert calib["angles_deg"][2] is None and calib["frames_used"] == 3
+    assert calib["off_homography"] == [0, 0, 0, 0]  # rendered dots: none off their homography
+    # as in the clean run above: the issue's bounds, with room
+    assert calib["f_px"] == pytest.approx(truth["K"][0][0], rel=5e-3)
+    assert calib["angles_deg"][3] == pytest.approx(truth["angles_deg"][3], abs=0.05)

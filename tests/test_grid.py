@@ -5,7 +5,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from calib.detect import apply_homography, detect_dots
-from calib.grid import GridLabels, associate, label_grid, rigid_2d, track_grid, track_images
+from calib.grid import (GridLabels, associate, label_grid, local_spacing_px, off_homography, rigid_2d,
+                        track_grid, track_images)
 from calib.target import DotGrid
 from test_detect_render import camera_homography, grid_view, render_coverage, rot_x, rot_z, shade
 
@@ -184,6 +185,29 @@ def test_a_frame_of_another_sequence_is_rejected_on_a_turntable(other_tilt_deg, 
         np.testing.assert_array_equal(truth_permutation(results[j], truths[j], 1.0), perm0)
     # without the turntable check the foreign frame is taken: the check is what rejects it
     assert track_grid(frames, target)[4].found
+
+
+@pytest.mark.parametrize("tilt_deg, noise_px", [(135.0, 0.3), (100.0, 2.0)])
+def test_off_homography_flags_wrong_dots_and_keeps_noisy_right_ones(tilt_deg, noise_px):
+    """Labels 0.4 spacings or more off are flagged; right dots are not, even when a grazing view
+    (10 degrees above the table) makes the spacing along the view a few noise levels."""
+    target = DotGrid(7, 7, 19.0, 9.5)
+    rng = np.random.default_rng(5)
+    H = turntable_h(target, 30.0, tilt_deg=tilt_deg)
+    xy = target.points_in_obj()[:, :2]
+    uv = apply_homography(H, xy) + rng.normal(0.0, noise_px, (target.n_dots, 2))
+    spacing = np.min(local_spacing_px(H, target))
+    # the grazing case: a quarter spacing is about one noise sigma, so the spacing rule alone would
+    # drop about 60 % of the right dots (exp(-1/2)); the 5-sigma rule keeps them
+    assert 0.25 * spacing < 1.2 * noise_px or tilt_deg == 135.0
+    assert not off_homography(uv, target).any()
+    wrong, missing = np.split(rng.choice(target.n_dots, 6, replace=False), [5])
+    uv[wrong] += [[40.0, -25.0], [0.0, 60.0], [-80.0, 0.0], [30.0, 30.0], [-50.0, 70.0]]
+    uv[missing] = np.nan  # a missing dot is neither flagged nor in the way
+    flagged = off_homography(uv, target)
+    np.testing.assert_array_equal(np.flatnonzero(flagged), np.sort(wrong))
+    with pytest.raises(ValueError, match="shape"):
+        off_homography(uv[:10], target)
 
 
 def test_rigid_2d_recovers_a_turn_and_shift_and_never_a_reflection():
