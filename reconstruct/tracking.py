@@ -292,7 +292,9 @@ class MonotonicityOptions:
     subpixel : bool
         Quadratic vertex (True) or plain blob centroid (False).
     max_disp_px : float
-        Largest distance between a track's prediction and its next blob, pixels, ``> 0``.
+        Largest distance between a track's prediction and its next blob, pixels, ``> 0``. The
+        flow predicts to a pixel or two; with ``predict="velocity"`` it must exceed the motion of
+        a new track's first step.
     min_length : int
         Shortest track kept, in frames, ``>= 2``.
     predict : {"flow", "velocity"}
@@ -313,7 +315,7 @@ class MonotonicityOptions:
     max_curvature_ratio: float = 4.0
     polarity: str = "both"
     subpixel: bool = True
-    max_disp_px: float = 4.0
+    max_disp_px: float = 2.0
     min_length: int = 2
     predict: str = "flow"
     flow_win_px: int = 21
