@@ -63,8 +63,9 @@ _ON_LATTICE_PITCH = 0.1
 _MAX_REFUSED = 3
 # a frame whose dots miss the best turntable turn of the last good frame by more than this fraction
 # of the dot spacing (RMS) is not of the sequence: a right one misses by its noise, distortion and
-# eccentricity bias (rendered 0.5-grey-level 320x240 frames: 0.002-0.0025 of the spacing), a frame
-# of the same grid seen 15 degrees steeper (tests/test_reliability.py) by 1.2 spacings
+# eccentricity bias (rendered 0.5-grey-level 320x240 frames: 0.002-0.0025 of the spacing; with
+# k1 = 0.2 on a 77-degree 640x480 view, 20-degree steps: 0.018-0.023), a frame of the same grid seen
+# 15 degrees steeper (tests/test_reliability.py) by 1.2 spacings
 _TURN_RMS_FRACTION = 0.2
 
 
