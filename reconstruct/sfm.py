@@ -1238,8 +1238,16 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
                 first = k + 1
     finally:
         bar.close()
+    # a point the rejection left with fewer than two observations is not determined (it stays where
+    # an outlier put it), and with two, after losing some, it cannot be checked (one redundant
+    # coordinate: an outlier among them is absorbed): neither is reported, unless it carries the gauge
+    n_used = np.bincount(model.ipoint[~res.rejected], minlength=points.size)
+    n_rejected = np.bincount(model.ipoint[res.rejected], minlength=points.size)
+    keep = (n_used >= 3) | ((n_used == 2) & (n_rejected == 0)) | ~model.point_active.all(axis=1)
+    keep_obs = keep[model.ipoint]
+    obs, rejected = obs[keep_obs], res.rejected[keep_obs]
     # the final model numbers points in window order; report them in track-id order
-    order = np.argsort(points)
+    order = np.flatnonzero(keep)[np.argsort(points[keep])]
     pts_sorted = points[order]
     m_final = state.model(np.arange(F), pts_sorted, obs)
     m_final.point_active, m_final.frame_active, m_final.global_active = (
@@ -1248,12 +1256,15 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     if options.refine_camera and m_final.motion == "turntable":
         params = turn_to_convention(m_final, params)
     behind = int(np.sum(~m_final.in_front(params)))
-    point_sigma = point_sigma_median(m_final, params, residual_sigma(m_final, params, res.rejected),
+    point_sigma = point_sigma_median(m_final, params, residual_sigma(m_final, params, rejected),
                                      options.solver)
     X = params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
     status, why = usability(stages, behind, point_sigma, size)
-    return SfmResult(status, "; ".join([why, res.message] if why else [res.message]), tracks, camera,
+    dropped = int((~keep).sum())
+    notes = [why] * bool(why) + [res.message] + [
+        f"{dropped} points left by the rejection with fewer than three observations are not reported"] * bool(dropped)
+    return SfmResult(status, "; ".join(notes), tracks, camera,
                      options, m_final, params, data.frame_ids, data.track_ids[pts_sorted], data.rows[obs],
-                     res.rejected.copy(), history, offset, stages, reversals, truth_points,
+                     rejected.copy(), history, offset, stages, reversals, truth_points,
                      int(state.point_bad.sum()), base.angle_start, point_sigma, size)
