@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from calib.detect import apply_homography, detect_dots, perspective_bias_px
-from calib.grid import (GridLabels, GridTracker, associate, fit_homography, label_grid,
+from calib.grid import (REJECTED, GridLabels, GridTracker, associate, fit_homography, label_grid,
                         local_spacing_px, off_homography)
 from calib.target import DotGrid
 from reconstruct.engine import Result, SolveOptions, solve
@@ -732,8 +732,12 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     base = dict(observations=observations, options=options, frames_used=frames,
                 off_homography=off)
     if len(frames) < options.min_frames:
+        rejected = sum(str(st).startswith(REJECTED) for st in obs.status)
+        why = (f" ({rejected} more rejected as no turntable turn of the frame before them: is an "
+               "early image from another sequence or the grid moved on the table?)") if rejected else ""
         return CalibrationResult("too few frames", f"the grid was found in {len(frames)} of "
-                                 f"{obs.n_images} images, need at least {options.min_frames}", **base)
+                                 f"{obs.n_images} images{why}, need at least {options.min_frames}",
+                                 **base)
     sel = np.isfinite(obs.uv[frames, :, 0])
     iframe, ipoint = np.nonzero(sel)
     uv_measured = obs.uv[frames][sel]

@@ -226,3 +226,25 @@ def test_without_screening_spurious_labels_spoil_the_least_squares_solve():
     clean = robustness.run_calibration(scene, 0)
     plain = robustness.run_calibration(scene, 0, spurious=0.10, reject=False, screen=False)
     assert not plain["usable"] or max(_in_clean_sigmas(plain, clean)) > 10.0, plain
+
+
+def test_a_foreign_first_frame_is_refused_with_the_reason():
+    """The check trusts the first labelled frame: when that one is of another sequence, every
+    later frame is rejected against it, and the calibration is refused saying so (not used)."""
+    from calib.calibrate import GridObservations
+    from calib.grid import track_grid
+    from turntable_sim.presets import simulate
+
+    def centroids(**rig):
+        truth = simulate("grid", "szeliski93-calib", frames=6, tracks_only=True, **rig).truth
+        return [np.array([p for p in fr if p is not None], float) for fr in truth["centroids_px"]]
+
+    frames = centroids(**RIG)
+    frames[0] = centroids(**dict(RIG, tilt_deg=120.0))[0]
+    labels = track_grid(frames, TARGET, turntable=True)
+    assert labels[0].found and all(lab.status.startswith("rejected") for lab in labels[1:])
+    uv = np.array([lab.uv if lab.found else np.full((TARGET.n_dots, 2), np.nan) for lab in labels])
+    result = calibrate(GridObservations(TARGET, RIG["image_size"], uv, [lab.status for lab in labels]),
+                       CalibrationOptions(min_frames=3))
+    assert result.status == "too few frames" and not result.usable
+    assert "found in 1 of 6 images (5 more rejected as no turntable turn" in result.message
