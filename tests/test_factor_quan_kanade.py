@@ -378,3 +378,76 @@ def test_bad_shape_method_and_directions_raise():
         qk.quan_kanade_three_views(seg[:3], shape="")
     with pytest.raises(ValueError, match="directions of shape \\(21, 3\\)"):
         qk.lines_minimal(cams, qk.image_lines(seg), np.ones((20, 3)))
+
+
+# -- lines missing from some views -----------------------------------------------------------------
+
+def drop_lines(seg, seed, fraction):
+    """``seg`` with each (view, line) dropped (NaN) with probability ``fraction``; lines left in
+    fewer than 3 views are kept whole. Returns the segments and the dropped mask."""
+    miss = np.random.default_rng(seed).uniform(size=seg.shape[:2]) < fraction
+    miss[:, (~miss).sum(axis=0) < 3] = False
+    out = seg.copy()
+    out[miss] = np.nan
+    return out, miss
+
+
+@pytest.mark.parametrize("n_views,fraction", [(6, 0.2), (12, 0.4)])
+def test_missing_lines_noise_free_reconstruction_is_exact(n_views, fraction):
+    seg, cams, _, _ = line_scene(5, n_views=n_views)
+    partial, miss = drop_lines(seg, 1, fraction)
+    assert miss.mean() > fraction - 0.05        # 17 % and 41 % dropped
+    for shape in qk.SHAPES:
+        rec = qk.quan_kanade(partial, shape=shape)
+        assert rec.status == "ok" and "sub-block" in rec.message and "missing" in rec.message
+        # round-off through the sub-block's algorithm, the growth and the alternation (1e-12 of
+        # the spread), pixels ~300
+        assert camera_affine_error(rec.cameras, cams) < 1e-9
+        assert rec.residual_px < 1e-8
+    # the lines are right in the views that do not see them too: endpoints carried from view 1
+    # reproject onto the true segments everywhere (NaN for the lines view 1 misses)
+    X = qk.segment_endpoints_3d(rec, partial, view=1)
+    proj = np.einsum("fij,mej->fmei", rec.cameras[:, :, :3], X) + rec.cameras[:, None, None, :, 3]
+    seen_1 = ~miss[1]
+    assert np.isnan(X[~seen_1]).all() and np.abs(proj[:, seen_1] - seg[:, seen_1]).max() < 1e-8
+
+
+def test_missing_lines_error_grows_with_the_missing_fraction():
+    acc = []
+    for fraction in (0.0, 0.15, 0.3):
+        a = []
+        for seed in range(4):
+            seg, _, _, _ = line_scene(20 + seed, n_views=8)
+            rng = np.random.default_rng(seed)
+            noisy, _ = drop_lines(seg + rng.normal(0, 1.0, seg.shape), seed, fraction)
+            rec = qk.quan_kanade(noisy)
+            assert rec.usable, rec.message
+            proj = qk.project_lines(rec.cameras, rec.line_points, rec.line_directions)
+            mid = seg.mean(axis=2)
+            a.append(np.mean(np.abs(np.sum(proj[..., :2] * mid, -1) + proj[..., 2])))
+        acc.append(np.mean(a))
+    # fewer observations, larger error (measured 0.92, 1.05, 1.64 px), smoothly: never more than
+    # 2x per step of 15 % (4 draws per mean scatter by ~15 %)
+    assert np.all(np.diff(acc) > 0) and np.all(np.array(acc[1:]) / acc[:-1] < 2.0), acc
+
+
+def test_missing_lines_bad_input_raises():
+    seg, _, _, _ = line_scene(16, n_views=5)
+    partial = seg.copy()
+    partial[2:, 0] = np.nan                     # line 0 in views 0 and 1 only
+    with pytest.raises(ValueError, match="line 0 is seen in 2"):
+        qk.quan_kanade(partial)
+    partial = seg.copy()
+    partial[3, :15] = np.nan                    # view 3 sees 6 lines
+    with pytest.raises(ValueError, match="view 3 sees 6"):
+        qk.quan_kanade(partial)
+    partial = seg.copy()
+    partial[1, 4, 0] = np.nan                   # one endpoint only
+    with pytest.raises(ValueError, match="all four coordinates"):
+        qk.quan_kanade(partial)
+    partial = seg.copy()
+    partial[1, 4] = np.nan
+    with pytest.raises(ValueError, match="refine_iterations >= 1"):
+        qk.quan_kanade(partial, refine_iterations=0)
+    with pytest.raises(ValueError, match="NaN"):
+        qk.quan_kanade_three_views(partial[:3])

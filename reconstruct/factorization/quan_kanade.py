@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .tomasi_kanade import metric_upgrade
+from .tomasi_kanade import alternate, check_visibility, complete_block, metric_upgrade
 
 # Largest accepted ratio of the fourth to the third singular value of the rescaled direction matrix
 # W_D: the third measures the parallax of the directions (how far the views turn), the fourth the
@@ -108,8 +108,13 @@ class LineReconstruction:
 # ------------------------------------------------------------------------------------------------
 # input
 # ------------------------------------------------------------------------------------------------
-def check_segments(segments, min_views=3, min_lines=7):
-    """Validate segments of shape ``(n_views, n_lines, 2, 2)`` and return them as float."""
+def check_segments(segments, min_views=3, min_lines=7, allow_missing=False):
+    """Validate segments of shape ``(n_views, n_lines, 2, 2)`` and return them as float.
+
+    With ``allow_missing`` a segment missing from a view is ``NaN`` in all four coordinates; every
+    view must then see ``min_lines`` lines and every line be seen in 3 views (a line seen twice
+    gives no constraint on the cameras: two interpretation planes always meet).
+    """
     segments = np.asarray(segments, dtype=float)
     if segments.ndim != 4 or segments.shape[2:] != (2, 2):
         raise ValueError("expected segments of shape (n_views, n_lines, 2, 2) (endpoints u, v in "
@@ -117,8 +122,14 @@ def check_segments(segments, min_views=3, min_lines=7):
     if segments.shape[0] < min_views or segments.shape[1] < min_lines:
         raise ValueError(f"expected segments (n_views, n_lines, 2, 2) with n_views >= {min_views}"
                          f" and n_lines >= {min_lines}, got {segments.shape}")
-    if not np.all(np.isfinite(segments)):
-        raise ValueError("segments contain NaN or inf (missing data is not supported)")
+    nan = np.isnan(segments).reshape(segments.shape[:2] + (4,))
+    if np.any(np.isinf(segments)) or (nan.any() and not allow_missing):
+        raise ValueError("segments contain NaN or inf (missing segments: NaN, with "
+                         "allow_missing=True)")
+    if nan.any():
+        if np.any(nan.any(axis=-1) != nan.all(axis=-1)):
+            raise ValueError("a missing segment must be NaN in all four coordinates")
+        check_visibility(~nan[..., 0], min_lines, 3, "line")
     length = np.linalg.norm(segments[:, :, 1] - segments[:, :, 0], axis=-1)
     if np.any(length == 0):
         raise ValueError("every segment must have two distinct endpoints")
@@ -287,7 +298,7 @@ def reconstruct_directions(cameras, u):
         Unit directions, each from ``(u_1 m_2 - u_2 m_1) . x = 0`` over all views.
     """
     rows = u[:, :, 0, None] * cameras[:, None, 1] - u[:, :, 1, None] * cameras[:, None, 0]
-    rows = rows / np.linalg.norm(rows, axis=-1, keepdims=True)
+    rows = np.nan_to_num(rows / np.linalg.norm(rows, axis=-1, keepdims=True))  # unseen: no row
     _, _, Vt = np.linalg.svd(rows.transpose(1, 0, 2))
     return Vt[:, -1]
 
@@ -346,6 +357,7 @@ def translation_system(M, lines):
                     R[:, 0] += coef[:, 2]
                 else:
                     R[:, 1 + 3 * (v - 1):1 + 3 * v] += coef
+            R[~np.all(np.isfinite(R), axis=1)] = 0.0  # a line missing from a view of the triplet
             rows.append(R)
     return np.concatenate(rows)
 
@@ -394,11 +406,12 @@ def interpretation_planes(cameras, lines):
     Returns
     -------
     W_P : (m, n_views, 4) array
-        Planes ``(n, c)``, ``n . x + c = 0``, ``|n| = 1`` (``c`` a distance).
+        Planes ``(n, c)``, ``n . x + c = 0``, ``|n| = 1`` (``c`` a distance); zero where the line
+        is not seen (``NaN`` image line).
     """
     P = np.concatenate([cameras, np.tile([0.0, 0, 0, 1], (len(cameras), 1, 1))], axis=1)
     W_P = np.einsum("fmi,fij->mfj", lines, P)
-    return W_P / np.linalg.norm(W_P[..., :3], axis=-1, keepdims=True)
+    return np.nan_to_num(W_P / np.linalg.norm(W_P[..., :3], axis=-1, keepdims=True))
 
 
 def lines_from_planes(cameras, lines):
@@ -484,7 +497,7 @@ def average_residual_px(cameras, points, directions, segments):
     """Section XII-A's error: mean distance (pixels) of segment midpoints to reprojected lines."""
     proj = project_lines(cameras, points, directions)
     mid = segments.mean(axis=2)
-    return float(np.mean(np.abs(np.sum(proj[..., :2] * mid, axis=-1) + proj[..., 2])))
+    return float(np.nanmean(np.abs(np.sum(proj[..., :2] * mid, axis=-1) + proj[..., 2])))
 
 
 def segment_endpoints_3d(rec, segments, view=0):
@@ -504,8 +517,9 @@ def segment_endpoints_3d(rec, segments, view=0):
     Returns
     -------
     endpoints : (n_lines, 2, 3) array
+        ``NaN`` for the lines ``view`` does not see.
     """
-    segments = check_segments(segments, min_views=1, min_lines=1)
+    segments = check_segments(segments, min_views=1, min_lines=1, allow_missing=True)
     if segments.shape[:2] != (len(rec.cameras), len(rec.line_points)):
         raise ValueError(f"expected segments of shape ({len(rec.cameras)}, "
                          f"{len(rec.line_points)}, 2, 2), got {segments.shape}")
@@ -523,8 +537,8 @@ def segment_endpoints_3d(rec, segments, view=0):
 # ------------------------------------------------------------------------------------------------
 def _normalise(segments):
     mid = segments.mean(axis=2)
-    centre = mid.mean(axis=1)  # (n_views, 2)
-    scale = 1.0 / np.sqrt(np.mean(np.sum((mid - centre[:, None]) ** 2, axis=-1), axis=1))
+    centre = np.nanmean(mid, axis=1)  # (n_views, 2), over the segments each view sees
+    scale = 1.0 / np.sqrt(np.nanmean(np.sum((mid - centre[:, None]) ** 2, axis=-1), axis=1))
     return (segments - centre[:, None, None]) * scale[:, None, None, None], centre, scale
 
 
@@ -659,11 +673,18 @@ def _rank3(u, lam):
 
     Each line's column and each view's pair of rows is scaled to unit RMS first: both scales are
     free (per-line scale of ``x``, per-view scale of the 1D camera), and balancing them keeps one
-    line or view from dominating the fit.
+    line or view from dominating the fit. With lines missing from some views (``NaN`` in ``u``)
+    the rank-3 fit is made on the observed entries (:func:`tomasi_kanade.alternate` without
+    translation) and the singular values are those of ``W_D`` with the fit in the missing entries.
     """
     W = lam[:, :, None] * u  # (n_views, m, 2)
-    W = W / np.sqrt(np.mean(np.sum(W * W, axis=-1), axis=1))[:, None, None]
-    W = W / np.sqrt(np.mean(np.sum(W * W, axis=-1), axis=0))[None, :, None]
+    W = W / np.sqrt(np.nanmean(np.sum(W * W, axis=-1), axis=1))[:, None, None]
+    W = W / np.sqrt(np.nanmean(np.sum(W * W, axis=-1), axis=0))[None, :, None]
+    seen = ~np.isnan(W[..., 0])
+    if not seen.all():
+        M, _, x, _, _ = alternate(W, seen, translation=False)
+        W = np.where(seen[..., None], W, np.einsum("fij,mj->fmi", M, x))
+        return M, x, np.linalg.svd(W.transpose(0, 2, 1).reshape(2 * len(u), -1), compute_uv=False)
     W_D = W.transpose(0, 2, 1).reshape(2 * len(u), -1)
     U, sig, Vt = np.linalg.svd(W_D, full_matrices=False)
     M = (U[:, :3] * np.sqrt(sig[:3])).reshape(len(u), 2, 3)
@@ -741,9 +762,76 @@ def unit_depths(u):
     carried from view to view (consecutive views see a line's direction nearly unchanged, so a
     negative dot product means the segment's endpoints are listed the other way round).
     """
-    flips = np.sign(np.sum(u[1:] * u[:-1], axis=-1))
-    flips[flips == 0] = 1.0
-    return np.vstack([np.ones((1, u.shape[1])), np.cumprod(flips, axis=0)])
+    sign, last = np.ones((len(u), u.shape[1])), u[0]
+    for f in range(1, len(u)):
+        # a line missing from a view (NaN) keeps its sign and its last seen direction
+        sign[f] = np.where(np.sum(u[f] * last, axis=-1) < 0, -sign[f - 1], sign[f - 1])
+        last = np.where(np.isnan(u[f]), last, u[f])
+    return sign
+
+
+def camera_from_directions(u, x):
+    """A 1D camera ``M`` (2x3) with ``M x_l ~ u_l`` for ``k >= 5`` lines, linearly.
+
+    Each line gives ``u_1 (m_2 . x) - u_2 (m_1 . x) = 0``, homogeneous in the six entries.
+
+    Parameters
+    ----------
+    u : (k, 2) array, image directions; x : (k, 3) array, line directions.
+
+    Returns
+    -------
+    M : (2, 3) array, unit Frobenius norm.
+    """
+    rows = np.concatenate([-u[:, 1:] * x, u[:, :1] * x], axis=1)
+    rows /= np.linalg.norm(rows, axis=1, keepdims=True)
+    return np.linalg.svd(rows)[2][-1].reshape(2, 3)
+
+
+def sequential_depths(segments_n):
+    """Initial projective depths ``(n_views, m)`` for lines missing from some views (``NaN``).
+
+    The complete-data algorithm on a complete sub-block (:func:`tomasi_kanade.complete_block`,
+    7 lines common to its views: :func:`quan_kanade_three_views`' better solution, or
+    :func:`quan_kanade`) gives its 1D cameras and directions; then, in turn, every view seeing 5
+    known directions gets its camera (:func:`camera_from_directions`) and every line seen by 2
+    known cameras its direction (:func:`reconstruct_directions`). Exact for exact data.
+
+    Parameters
+    ----------
+    segments_n : (n_views, m, 2, 2) array, normalised endpoints (``NaN`` where not seen).
+
+    Returns
+    -------
+    lam : (n_views, m) array (``NaN`` where a line is not seen), or None when the sub-block has
+        fewer than 3 views or the views do not chain.
+    """
+    u = image_directions(segments_n)
+    seen = ~np.isnan(u[..., 0])
+    views, lines = complete_block(seen, min_points=7)
+    if len(views) < 3:
+        return None
+    views = sorted(views)
+    block = segments_n[views][:, lines]
+    rec = quan_kanade_three_views(block)[0] if len(views) == 3 else quan_kanade(block)
+    M, x = np.zeros((len(u), 2, 3)), np.zeros((u.shape[1], 3))
+    M[views], x[lines] = rec.cameras[:, :, :3], rec.line_directions
+    known_f, known_l = np.zeros(len(u), bool), np.zeros(u.shape[1], bool)
+    known_f[views], known_l[lines] = True, True
+    while True:
+        new_f = ~known_f & ((seen & known_l).sum(axis=1) >= 5)
+        for f in np.flatnonzero(new_f):
+            use = seen[f] & known_l
+            M[f] = camera_from_directions(u[f, use], x[use])
+        known_f |= new_f
+        new_l = ~known_l & ((seen & known_f[:, None]).sum(axis=0) >= 2)
+        if not (new_f.any() or new_l.any()):
+            break
+        x[new_l] = reconstruct_directions(M, np.where(known_f[:, None, None], u[:, new_l], np.nan))
+        known_l |= new_l
+    if not (known_f.all() and known_l.all()):
+        return None
+    return projective_depths(M, u, x)
 
 
 def quan_kanade(segments, refine_iterations=20, shape="pencil"):
@@ -767,10 +855,15 @@ def quan_kanade(segments, refine_iterations=20, shape="pencil"):
     Parameters
     ----------
     segments : (n_views, n_lines, 2, 2) array, n_views >= 4, n_lines >= 7
-        Endpoints of corresponding image segments, pixels, every line in every view.
+        Endpoints of corresponding image segments, pixels; ``NaN`` (all four coordinates) where a
+        line is not seen, each view then seeing 7 lines and each line seen in 3 views. With
+        missing lines only the unit-depth start is used (the anchor triplets need every line in
+        their three views), the rank-3 fits are made on the observed entries, and each triplet's
+        translation equations and each line's pencil use the views that see the line.
     refine_iterations : int
         See :func:`factor_directions`; 0 is the paper's one-shot algorithm (then only the
-        triplet start is used), the default 20 is beyond the paper (docs/factorization.md).
+        triplet start is used; not with missing lines), the default 20 is beyond the paper
+        (docs/factorization.md).
     shape : {"pencil", "minimal"}
         The last step, the 3D lines: eq. (21) or eq. (22), see :data:`SHAPES`.
 
@@ -785,16 +878,29 @@ def quan_kanade(segments, refine_iterations=20, shape="pencil"):
         raise ValueError("refine_iterations must be a non-negative integer, got "
                          f"{refine_iterations!r}")
     _check_shape(shape)
-    segments = check_segments(segments, min_views=4, min_lines=7)
+    segments = check_segments(segments, min_views=4, min_lines=7, allow_missing=True)
     n_views = segments.shape[0]
+    n_missing = int(np.isnan(segments[..., 0, 0]).sum())
+    if n_missing and not refine_iterations:
+        raise ValueError("missing segments need refine_iterations >= 1 (the one-shot "
+                         "factorisation rescales by triplets, which need every line)")
     seg_n, centre, scale = _normalise(segments)
     u = image_directions(seg_n)
-    lam, degenerate, n_complex = triplet_depths(u)
-    starts = [("triplets", lam)] + ([("unit depths", unit_depths(u))] if refine_iterations else [])
+    if n_missing:
+        degenerate, n_complex = "", 0
+        lam = sequential_depths(seg_n)
+        starts = ([] if lam is None else [("sub-block", lam)]) + [("unit depths", unit_depths(u))]
+    else:
+        lam, degenerate, n_complex = triplet_depths(u)
+        starts = [("triplets", lam)] + ([("unit depths", unit_depths(u))] if refine_iterations
+                                        else [])
     results = []
     for name, lam0 in starts:
         M, sig_D = factor_directions(u, lam0, refine_iterations)
         status, message = "ok", f"line factorisation (start: {name})"
+        if n_missing:
+            message += (f"; {n_missing} of {u.shape[0] * u.shape[1]} segments missing, fit on "
+                        "the observed ones")
         if name == "triplets" and n_complex:
             # only the initial depths of those triplets suffer; the rank-3 fit uses all views
             message += (f"; eq. (17) had no real root in {n_complex} of {n_views - 2} triplets "

@@ -120,17 +120,23 @@ def check_tracks(uv, min_views=2, min_points=4, allow_missing=False):
         return uv
     if np.any(nan[..., 0] != nan[..., 1]):
         raise ValueError("a missing observation must be NaN in both u and v")
-    seen = ~nan[..., 0]
-    per_view, per_point = seen.sum(axis=1), seen.sum(axis=0)
-    if per_view.min() < min_points:
-        f = int(np.argmin(per_view))
-        raise ValueError(f"every view must see >= {min_points} points; view {f} sees "
-                         f"{per_view[f]}")
-    if per_point.min() < 2:
-        p = int(np.argmin(per_point))
-        raise ValueError(f"every point must be seen in >= 2 views; point {p} is seen in "
-                         f"{per_point[p]}")
+    check_visibility(~nan[..., 0], min_points, 2, "point")
     return uv
+
+
+def check_visibility(seen, per_view, views_per_feature, feature):
+    """Raise ``ValueError`` naming the first view that sees fewer than ``per_view`` features, or
+    the first feature (``"point"``, ``"line"``) seen in fewer than ``views_per_feature`` views;
+    ``seen`` is ``(n_views, n_features)`` bool."""
+    counts, views = seen.sum(axis=1), seen.sum(axis=0)
+    if counts.min() < per_view:
+        f = int(np.argmin(counts))
+        raise ValueError(f"every view must see >= {per_view} {feature}s; view {f} sees "
+                         f"{counts[f]}")
+    if views.min() < views_per_feature:
+        k = int(np.argmin(views))
+        raise ValueError(f"every {feature} must be seen in >= {views_per_feature} views; "
+                         f"{feature} {k} is seen in {views[k]}")
 
 
 def _stack_rows(uv):
@@ -138,14 +144,15 @@ def _stack_rows(uv):
     return uv.transpose(0, 2, 1).reshape(2 * uv.shape[0], uv.shape[1])
 
 
-def _whiten(X):
-    """``X (P, 3)`` centred, with identity covariance: an affine change of the free gauge that
-    keeps the alternation's normal equations well conditioned."""
-    X = X - X.mean(axis=0)
+def _whiten(X, translation=True):
+    """``X (P, 3)`` centred (if the model has a ``translation``), with identity second moments: a
+    change of the free gauge that keeps the alternation's normal equations well conditioned."""
+    if translation:
+        X = X - X.mean(axis=0)
     return X @ np.linalg.inv(np.linalg.cholesky(X.T @ X / len(X))).T
 
 
-def cameras_given_points(X, uv, seen):
+def cameras_given_points(X, uv, seen, translation=True):
     """Least-squares affine cameras ``uv ~ M_f X + t_f`` over each view's observed points.
 
     Parameters
@@ -153,17 +160,20 @@ def cameras_given_points(X, uv, seen):
     X : (n_points, 3) array
     uv : (n_views, n_points, 2) array, pixels (values where not ``seen`` are ignored).
     seen : (n_views, n_points) bool array
+    translation : bool
+        False for the linear model ``uv ~ M_f X`` (``t`` is then zero).
 
     Returns
     -------
     M : (n_views, 2, 3) array, t : (n_views, 2) array, pixels.
     """
     w = seen.astype(float)
-    Xh = np.column_stack([X, np.ones(len(X))])
+    Xh = np.column_stack([X, np.ones(len(X))]) if translation else X
     A = np.einsum("fp,pi,pj->fij", w, Xh, Xh)
     B = np.einsum("fp,pi,fpk->fik", w, Xh, np.where(seen[..., None], uv, 0.0))
-    C = np.linalg.solve(A, B)  # (n_views, 4, 2) = [M^T; t^T]
-    return C[:, :3].transpose(0, 2, 1), C[:, 3]
+    C = np.linalg.solve(A, B)  # (n_views, 4 or 3, 2) = [M^T; t^T]
+    t = C[:, 3] if translation else np.zeros((len(C), 2))
+    return C[:, :3].transpose(0, 2, 1), t
 
 
 def points_given_cameras(M, t, uv, seen):
@@ -176,7 +186,7 @@ def points_given_cameras(M, t, uv, seen):
     return np.linalg.solve(A, B[..., None])[..., 0]
 
 
-def _complete_block(seen, min_points=6):
+def complete_block(seen, min_points=6):
     """Views and points of a complete sub-block: the view seeing most points, then greedily the
     view that keeps most of the common points, while at least ``min_points`` stay common."""
     views = [int(np.argmax(seen.sum(axis=1)))]
@@ -192,23 +202,29 @@ def _complete_block(seen, min_points=6):
     return views, np.flatnonzero(common)
 
 
-def sequential_start(uv, seen):
+def sequential_start(uv, seen, translation=True):
     """Structure for the alternation, grown as Tomasi & Kanade propose for occlusions.
 
-    An SVD factorisation of a complete sub-block (:func:`_complete_block`) gives its points; then,
+    An SVD factorisation of a complete sub-block (:func:`complete_block`) gives its points; then,
     in turn, every view seeing 4 of the points known so far gets its camera from them, and every
     point seen by 2 of the cameras known so far is triangulated. Exact for exact data.
+
+    Parameters
+    ----------
+    uv, seen : as for :func:`alternate`.
+    translation : bool
+        False for the linear model ``uv ~ M_f X`` (the block is not centred).
 
     Returns
     -------
     X : (n_points, 3) array, or None when the sub-block has fewer than 2 views or the growth stops
         before every point and view is reached (the views do not chain).
     """
-    views, points = _complete_block(seen)
+    views, points = complete_block(seen)
     if len(views) < 2:
         return None
     block = uv[views][:, points]
-    W = _stack_rows(block - block.mean(axis=1, keepdims=True))
+    W = _stack_rows(block - block.mean(axis=1, keepdims=True) if translation else block)
     X = np.zeros((seen.shape[1], 3))
     X[points] = np.linalg.svd(W, full_matrices=False)[2][:3].T
     known_p = np.zeros(seen.shape[1], bool)
@@ -216,7 +232,8 @@ def sequential_start(uv, seen):
     M, t = np.zeros((len(seen), 2, 3)), np.zeros((len(seen), 2))
     while True:
         known_f = (seen & known_p).sum(axis=1) >= 4
-        M[known_f], t[known_f] = cameras_given_points(X, uv[known_f], (seen & known_p)[known_f])
+        M[known_f], t[known_f] = cameras_given_points(X, uv[known_f], (seen & known_p)[known_f],
+                                                      translation)
         new_p = ~known_p & ((seen & known_f[:, None]).sum(axis=0) >= 2)
         if not new_p.any():
             break
@@ -225,7 +242,7 @@ def sequential_start(uv, seen):
     return X if known_p.all() and known_f.all() else None
 
 
-def alternate(uv, seen, max_iterations=MAX_ALTERNATIONS):
+def alternate(uv, seen, max_iterations=MAX_ALTERNATIONS, translation=True):
     """Rank-3 affine fit ``uv ~ M_f X_p + t_f`` on the observed entries only.
 
     Alternates :func:`cameras_given_points` and :func:`points_given_cameras`, started from
@@ -239,6 +256,9 @@ def alternate(uv, seen, max_iterations=MAX_ALTERNATIONS):
         Pixels; entries not ``seen`` are ignored.
     seen : (n_views, n_points) bool array
     max_iterations : int
+    translation : bool
+        False for the rank-3 linear model ``uv ~ M_f X_p`` (e.g. Quan-Kanade's rescaled line
+        directions): ``t`` is zero and ``X`` not centred.
 
     Returns
     -------
@@ -252,21 +272,23 @@ def alternate(uv, seen, max_iterations=MAX_ALTERNATIONS):
     """
     w = seen[..., None]
     mean = np.sum(np.where(w, uv, 0.0), axis=1) / seen.sum(axis=1)[:, None]
+    if not translation:
+        mean = np.zeros_like(mean)
     filled = np.where(w, uv, mean[:, None])
-    X = sequential_start(uv, seen)
+    X = sequential_start(uv, seen, translation)
     if X is None:
         X = np.linalg.svd(_stack_rows(filled - mean[:, None]), full_matrices=False)[2][:3].T
     spread = np.sqrt(np.mean(np.sum((filled - mean[:, None]) ** 2, axis=-1)[seen]))
     fit_prev, converged = filled, False
     for it in range(1, max_iterations + 1):
-        M, t = cameras_given_points(_whiten(X), uv, seen)
+        M, t = cameras_given_points(_whiten(X, translation), uv, seen, translation)
         X = points_given_cameras(M, t, uv, seen)
         fit = np.einsum("fij,pj->fpi", M, X) + t[:, None]
         if np.abs(fit - fit_prev)[seen].max() < _ALTERNATION_TOL * spread:
             converged = True
             break
         fit_prev = fit
-    c = X.mean(axis=0)
+    c = X.mean(axis=0) if translation else np.zeros(3)
     return M, t + M @ c, X - c, it, converged
 
 
