@@ -60,7 +60,7 @@ def direct_errors(res, truth):
     uv = res.pixels_uv.astype(int)
     Z_true = 1 / truth["zeta"][uv[:, 1], uv[:, 0]]
     return {"T": np.mean(np.linalg.norm(s * Th - T, axis=1) / np.linalg.norm(T, axis=1)),
-            "R_deg": np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec(), 1)).mean(),
+            "R_deg": np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec(), axis=1)).mean(),
             "Z": np.median(np.abs(s / res.inverse_depth - Z_true) / Z_true)}
 
 
@@ -103,13 +103,13 @@ def test_calibrated_gradients_follow_the_camera_matrix():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_noise_free_sequence_is_recovered_to_the_discretisation(seed):
     # shifts of up to 9-12 px (T 0.15 at depth >= 5, rotations ~1.5 deg); measured errors at the
-    # fixed point T 1.3-1.8e-3, rotation 0.014-0.016 deg, Z 0.2-1.1e-3: the images are sampled
-    # and smoothed (1 px), so the warp matches only to ~1e-4 of the signal. Bounds 2-3x that.
+    # fixed point T 1.3-1.8e-3, rotation 0.0025-0.0031 deg, Z 0.9-1.1e-3: the images are sampled
+    # and smoothed (1 px), so the warp matches only to ~1e-4 of the signal. Bounds ~3x that.
     images, truth = sphere_sequence(seed, t_max=0.15, rot_deg=1.5)
     res = owd.oliensis_werman_direct(images, K_SPHERE)
     assert res.status == "ok" and res.usable
     e = direct_errors(res, truth)
-    assert e["T"] < 5e-3 and e["R_deg"] < 0.05 and e["Z"] < 3e-3
+    assert e["T"] < 5e-3 and e["R_deg"] < 0.01 and e["Z"] < 3e-3
     assert len(res.inverse_depth) > 4000  # most of the 50 % most textured pixels stay
     # the warping iteration is what makes it accurate: the first pass alone is first-order in the
     # shifts (measured T error 0.9 on seed 0)
@@ -119,10 +119,10 @@ def test_noise_free_sequence_is_recovered_to_the_discretisation(seed):
 
 
 def test_errors_grow_with_noise():
-    # 2 sequences per level, shifts up to 12-16 px; on 3 sequences the median errors were 0.0016 /
-    # 0.011 / 0.035 (T), 0.02 / 0.16 / 0.54 deg, 0.0002 / 0.0075 / 0.027 (Z) at noise 0, 0.0025,
-    # 0.005 (of a texture spanning ~0..1). Each measure must grow with the noise and stay below
-    # 10 % (1 deg).
+    # 2 sequences per level, shifts up to 12-16 px; their mean errors are 0.0015 / 0.025 / 0.080
+    # (T), 0.003 / 0.053 / 0.18 deg, 0.0002 / 0.018 / 0.062 (Z) at noise 0, 0.0025, 0.005 (of a
+    # texture spanning ~0..1). Each measure must grow with the noise and stay below 15 % (0.4
+    # deg), about twice the largest.
     med = []
     for noise in (0.0, 0.0025, 0.005):
         e = []
@@ -134,7 +134,7 @@ def test_errors_grow_with_noise():
         med.append(np.median(e, axis=0))
     med = np.array(med)
     assert np.all(np.diff(med, axis=0) > 0)
-    assert np.all(med[:, [0, 2]] < 0.1) and np.all(med[:, 1] < 1.0)
+    assert np.all(med[:, [0, 2]] < 0.15) and np.all(med[:, 1] < 0.4)
 
 
 def test_coplanar_centres_and_too_large_motion_are_refused():
@@ -166,3 +166,32 @@ def test_bad_inputs_raise():
         owd.oliensis_werman_direct(images, K_SPHERE, gradient_fraction=0)
     with pytest.raises(ValueError, match="smoothing_px"):
         owd.oliensis_werman_direct(images, K_SPHERE, smoothing_px=-1)
+
+
+def tracked_points(truth, seed, n_points, sigma_px, K=K_SPHERE):
+    """Calibrated tracks (n_images, n_points, 2) of sphere points seen at random reference pixels,
+    with Gaussian noise of sigma_px pixels."""
+    rng = np.random.default_rng(seed)
+    h, w = truth["zeta"].shape
+    u, v = rng.integers(10, w - 10, n_points), rng.integers(10, h - 10, n_points)
+    p = np.linalg.solve(K, ow.homogeneous(np.stack([u, v], -1).astype(float)).T).T[:, :2]
+    xy = owd.exact_positions(p, truth["zeta"][v, u], truth["T"], truth["R"])
+    return xy + rng.normal(0, sigma_px / K[0, 0], xy.shape), 1 / truth["zeta"][v, u]
+
+
+def test_points_and_intensities_together():
+    # section 3.5's D = [S, w_I Delta]. Noise-free, both parts agree with the truth, so the joint
+    # fixed point has the intensities' discretisation error (measured T 1.8e-3, rotation 0.003
+    # deg, Z 1.1e-3) and the points' depths match to the same order (measured 1.1e-3); bounds ~3x
+    images, truth = sphere_sequence(0, t_max=0.15, rot_deg=1.5)
+    xy, Z_pts = tracked_points(truth, 1, 30, 0.0)
+    res = owd.oliensis_werman_direct(images, K_SPHERE, points_xy=xy, intensity_weight=1.0)
+    assert res.status == "ok"
+    e = direct_errors(res, truth)
+    assert e["T"] < 5e-3 and e["R_deg"] < 0.01 and e["Z"] < 3e-3
+    s = np.sum(truth["T"][1:] * res.c_cam_in_ref[1:]) / np.sum(res.c_cam_in_ref[1:] ** 2)
+    assert np.median(np.abs(s * res.points[:, 2] - Z_pts) / Z_pts) < 3e-3
+    with pytest.raises(ValueError, match="points_xy of shape"):
+        owd.oliensis_werman_direct(images, K_SPHERE, points_xy=xy[:3])
+    with pytest.raises(ValueError, match="intensity_weight"):
+        owd.oliensis_werman_direct(images, K_SPHERE, points_xy=xy, intensity_weight=0)

@@ -24,8 +24,8 @@ by the images (interpolation, noise), not by the first-order model or the deriva
 
 Not done: coarse-to-fine pyramids (starting from images smoothed by 4--8 px did not extend the
 usable motion on the test sphere: the first pass is limited by the gradient consistency test, see
-docs/factorization.md), and combining intensities with tracked points or lines in one shift
-matrix.
+docs/factorization.md), and lines in the joint shift matrix (tracked points can be given:
+``points_xy``, rows ``[S, w_I Delta]`` as in 3.5).
 """
 
 from __future__ import annotations
@@ -36,7 +36,10 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from reconstruct.factorization.oliensis_werman import (factor_shift_matrix, has_rank_gap,
+from reconstruct.factorization.oliensis_werman import (_motion_constraints, _rotational_flows,
+                                                       _shift_matrix, _structure,
+                                                       _translational_flows,
+                                                       factor_shift_matrix, has_rank_gap,
                                                        homogeneous, motion_from_flows,
                                                        noise_from_singular_values,
                                                        point_rotational_flows, rodrigues,
@@ -92,12 +95,14 @@ class DirectResult:
         Reference-image pixel positions (column, row) used in the last pass.
     inverse_depth : (n_pixels,) array
         ``1/Z`` at those pixels, in the scale of ``c_cam_in_ref``.
+    points : (n_points, 3) array
+        The tracked points in the reference frame, same scale (empty without ``points_xy``).
     iterations : int
     singular_values : (k,) array
         Of ``D_CH`` in the last pass.
     noise_rms : float
-        Noise of the intensity differences, from the singular values beyond rank 3 (intensity
-        units; NaN with 4 images).
+        Noise of the shift rows, from the singular values beyond rank 3 (intensity units times
+        ``intensity_weight``, as the point rows' calibrated units; NaN with 4 images).
     photometric_rms : float
         RMS of ``I^i(p + d) - I^0(p)`` over images 1.. and the consistent pixels, with the shifts
         ``d`` of the result (intensity units).
@@ -110,6 +115,7 @@ class DirectResult:
     c_cam_in_ref: np.ndarray
     pixels_uv: np.ndarray
     inverse_depth: np.ndarray
+    points: np.ndarray
     iterations: int
     singular_values: np.ndarray
     noise_rms: float
@@ -237,27 +243,51 @@ def _warp(level, K, zeta, T, R):
     return warped, ok & consistent
 
 
-def _direct_pass(level, keep, warped, zeta, T, R, kappa):
-    """One factorisation of the warped intensity differences at the pixels ``keep``: new
-    ``zeta`` (at those pixels), ``T``, rotation vectors, singular values, well-posedness."""
+def _point_rows(q, zeta_pts, T, R):
+    """Shift rows of tracked points in the intensities' form: rotation-compensated and
+    translation-corrected as in :mod:`.oliensis_werman`, plus the first-order flow of the current
+    rotations (the intensity rows measure the whole first-order rotation); ``(n - 1, 2 m)`` and
+    their rotational flows ``(2 m, 3)``."""
+    n = len(q)
+    no_lines, no_w = np.zeros((n, 0, 3)), np.zeros(0)
+    Psi = _rotational_flows(q[0], no_lines[0], no_w, no_w)
+    S = _shift_matrix(q, no_lines, R, zeta_pts, np.zeros((0, 3)), T, no_w, no_w)
+    return S + Rotation.from_matrix(R[1:]).as_rotvec() @ Psi.T, Psi
+
+
+def _direct_pass(level, keep, warped, zeta, T, R, kappa, q, zeta_pts, w_I):
+    """One factorisation of the warped intensity differences at the pixels ``keep`` (weight
+    ``w_I``) and of the tracked points ``q (n, m, 2)`` (m may be 0): new ``zeta`` (at those
+    pixels), points' ``zeta_pts``, ``T``, rotation vectors, singular values, well-posedness."""
     p, grad = level["p"][keep], level["grad"][keep]
-    g, Psi = intensity_flows(p, grad)
+    g, Psi_I = intensity_flows(p, grad)
     d_lin = linear_shifts(p, zeta[keep], T, Rotation.from_matrix(R).as_rotvec())
     m = np.sum(grad[None] * d_lin, -1) - (warped[:, keep] - level["ref"][keep][None])
-    D = m[1:]
+    D_pts, Psi_pts = _point_rows(q, zeta_pts, T, R)
+    D, Psi = np.hstack([D_pts, w_I * m[1:]]), np.vstack([Psi_pts, w_I * Psi_I])
     vs, D_CH, sig, E = factor_shift_matrix(D, Psi)
-    Theta, theta_posed = solve_theta(_intensity_constraints(E, g, kappa))
-    Phi = E @ Theta * np.array([1.0, 1.0, kappa])
-    zeta_k = np.sum(Phi * g, -1) / np.sum(g * g, -1)
-    if np.sum(zeta_k > 0) < np.sum(zeta_k < 0):
-        zeta_k = -zeta_k
-    T_new, omega_new, scale = motion_from_flows(D, D_CH, vs, zeta_k[:, None] * g, Psi)
-    return zeta_k * scale, T_new, omega_new, sig, bool(has_rank_gap(sig) and theta_posed)
+    k = 2 * q.shape[1]
+    no_lines = np.zeros((0, 3))
+    Theta, theta_posed = solve_theta(np.vstack([_motion_constraints(E[:k], q[0], no_lines, kappa),
+                                                _intensity_constraints(E[k:], g, kappa)]))
+    Phi_hat = E @ Theta
+    zeta_pts = _structure(Phi_hat[:k], q[0], no_lines, kappa, np.zeros(0), np.zeros(0))[0]
+    Phi = Phi_hat[k:] * np.array([1.0, 1.0, kappa])
+    zeta_k = np.sum(Phi * g, -1) / (w_I * np.sum(g * g, -1))
+    if np.sum(zeta_k > 0) + np.sum(zeta_pts > 0) < np.sum(zeta_k < 0) + np.sum(zeta_pts < 0):
+        zeta_k, zeta_pts = -zeta_k, -zeta_pts
+    Phi_all = np.vstack([_translational_flows(q[0], no_lines, zeta_pts, no_lines, np.zeros(0),
+                                              np.zeros(0)), w_I * zeta_k[:, None] * g])
+    T_new, omega_new, scale = motion_from_flows(D, D_CH, vs, Phi_all, Psi)
+    return (zeta_k * scale, zeta_pts * scale, T_new, omega_new, sig,
+            bool(has_rank_gap(sig) and theta_posed))
 
 
-def oliensis_werman_direct(images, K, *, mask=None, smoothing_px=1.0, gradient_fraction=0.5,
-                           min_pixels=200, max_iterations=30):
-    """Structure and motion from the intensities of a short sequence with small motion.
+def oliensis_werman_direct(images, K, *, points_xy=None, intensity_weight=1.0, mask=None,
+                           smoothing_px=1.0, gradient_fraction=0.5, min_pixels=200,
+                           max_iterations=30):
+    """Structure and motion from the intensities (and tracked points) of a short sequence with
+    small motion.
 
     Parameters
     ----------
@@ -265,6 +295,12 @@ def oliensis_werman_direct(images, K, *, mask=None, smoothing_px=1.0, gradient_f
         Grey-level images; image 0 is the reference. Brightness constancy is assumed.
     K : (3, 3) array
         Camera matrix (pixels), the same for all images.
+    points_xy : (n_images, n_points, 2) array, optional
+        Calibrated coordinates (``K^-1`` applied) of tracked points, factorised together with
+        the intensities (section 3.5's ``D = [S, w_I Delta]``).
+    intensity_weight : float
+        ``w_I``, the weight of the intensity rows against the point rows: the point noise
+        (calibrated units) over the intensity noise, for equal weight per unit of noise.
     mask : (height, width) bool array, optional
         Reference pixels that may be used (e.g. the object); all by default.
     smoothing_px : float
@@ -282,17 +318,24 @@ def oliensis_werman_direct(images, K, *, mask=None, smoothing_px=1.0, gradient_f
     DirectResult
     """
     images, K, mask = _check_inputs(images, K, mask)
+    n = len(images)
+    q = np.zeros((n, 0, 2)) if points_xy is None else np.asarray(points_xy, float)
+    if q.ndim != 3 or q.shape[0] != n or q.shape[2] != 2:
+        raise ValueError(f"expected points_xy of shape ({n}, n_points, 2), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("points_xy contain NaN or inf (missing data is not supported)")
+    if not intensity_weight > 0:
+        raise ValueError(f"intensity_weight must be > 0, got {intensity_weight}")
     if not 0 < gradient_fraction <= 1:
         raise ValueError(f"gradient_fraction must be in (0, 1], got {gradient_fraction}")
     if int(max_iterations) != max_iterations or max_iterations < 1:
         raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
     if not smoothing_px >= 0:
         raise ValueError(f"smoothing_px must be >= 0, got {smoothing_px}")
-    n = len(images)
     level = _level(images, mask, K, smoothing_px, gradient_fraction)
     kappa = float(np.sqrt(np.mean(np.sum(level["p"] ** 2, -1))))
     T, R = np.zeros((n, 3)), np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    zeta = np.ones(len(level["p"]))
+    zeta, zeta_pts = np.ones(len(level["p"])), np.zeros(q.shape[1])
     sig, noise, well_posed = np.zeros(0), float("nan"), False
     status, message = "not_converged", f"still changing after {max_iterations} passes"
     for it in range(1, max_iterations + 1):
@@ -302,16 +345,16 @@ def oliensis_werman_direct(images, K, *, mask=None, smoothing_px=1.0, gradient_f
                                            "small-motion assumption (motion too large for the "
                                            "texture, or a wrong estimate)")
             break
-        zeta_k, T_new, omega_new, sig, well_posed = _direct_pass(level, keep, warped, zeta, T, R,
-                                                                 kappa)
-        noise = noise_from_singular_values(sig, n - 1, int(keep.sum()) - 3)
+        zeta_k, zeta_pts, T_new, omega_new, sig, well_posed = _direct_pass(
+            level, keep, warped, zeta, T, R, kappa, q, zeta_pts, intensity_weight)
+        noise = noise_from_singular_values(sig, n - 1, int(keep.sum()) + 2 * q.shape[1] - 3)
         change = max(np.abs(T_new - T).max(),
                      np.abs(omega_new - Rotation.from_matrix(R).as_rotvec()).max())
         # pixels dropped in this pass keep their last inverse depth, in the new scale
         zeta = zeta * np.median(zeta_k / zeta[keep])
         zeta[keep] = zeta_k
         T, R = T_new, rodrigues(omega_new)
-        worst = np.abs(np.outer(zeta_k, T[:, 2])).max()
+        worst = np.abs(np.outer(np.concatenate([zeta_k, zeta_pts]), T[:, 2])).max()
         if worst >= _SMALL_MOTION_LIMIT:
             status, message = "diverged", ("the small-motion assumption broke down: |T_z / Z| "
                                            f"reached {worst:.2f}")
@@ -330,12 +373,14 @@ def oliensis_werman_direct(images, K, *, mask=None, smoothing_px=1.0, gradient_f
                                          "structure or U, Omega are not unique (camera centres "
                                          "coplanar, too little texture, or noise as large as "
                                          "the signal)")
-    elif status in ("ok", "not_converged") and photometric_rms > _PHOTOMETRIC_LIMIT * noise:
+    elif (status in ("ok", "not_converged")
+          and intensity_weight * photometric_rms > _PHOTOMETRIC_LIMIT * noise):
         status, message = "inconsistent", (f"the warped images differ from the reference by RMS "
                                            f"{photometric_rms:.3g} but the differences show noise "
                                            f"{noise:.3g}: a wrong structure (camera centres "
                                            "coplanar?)")
     return DirectResult(status=status, message=message,
                         usable=status in ("ok", "not_converged"), R_cam_ref=R, c_cam_in_ref=T,
-                        pixels_uv=level["uv"][keep], inverse_depth=zeta[keep], iterations=it,
+                        pixels_uv=level["uv"][keep], inverse_depth=zeta[keep],
+                        points=homogeneous(q[0]) / zeta_pts[:, None], iterations=it,
                         singular_values=sig, noise_rms=noise, photometric_rms=photometric_rms)
