@@ -31,8 +31,9 @@ upgrade and Oliensis-Werman's scale as above.
 
 Tomasi-Kanade takes partial tracks (a track missing from some frames; its rank-3 fit is made on the
 observed entries, :func:`reconstruct.factorization.tomasi_kanade.alternate`) when every frame sees
-4 tracks. The other factorisations need every segment (or track) seen in every frame. Otherwise
-the status is ``"incomplete"`` and the message names the features and frames missing.
+4 tracks; Quan-Kanade partial segments when every frame sees 7 segments and every segment is seen
+in 3 frames. Oliensis-Werman needs every feature seen in every frame. Otherwise the status is
+``"incomplete"`` and the message names the features and frames missing.
 
 Distortion ``k`` is ignored by the starts (as by the flat start): the LM solve accounts for it.
 """
@@ -53,10 +54,11 @@ from reconstruct.sfm import Camera, camera_globals
 from reconstruct.tracks import Segments, Tracks
 
 METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis")
-# the factorisations that take features missing from some frames
-PARTIAL = ("tomasi-kanade",)
-# tracks each frame must see for a partial Tomasi-Kanade (the 8 unknowns of its affine camera)
-MIN_TRACKS_PER_FRAME = 4
+# the factorisations that take features missing from some frames, with the features each frame
+# must see and the frames each feature must be seen in (Tomasi-Kanade: the 8 unknowns of an affine
+# camera, 3 of a point; Quan-Kanade: the paper's 7 lines, and 3 views for a line to constrain the
+# cameras)
+PARTIAL = {"tomasi-kanade": (4, 2), "quan-kanade": (7, 3)}
 OK = "ok"
 INCOMPLETE = "incomplete"
 _MIRROR = np.diag([1.0, 1.0, -1.0])
@@ -69,8 +71,8 @@ class Initialisation:
     Attributes
     ----------
     status : str
-        ``"ok"``; ``"incomplete"`` (a factorisation needs every feature in every frame, or
-        Tomasi-Kanade 4 tracks in every frame); or the
+        ``"ok"``; ``"incomplete"`` (a factorisation needs every feature in every frame, or for
+        partial features the counts of :data:`PARTIAL`); or the
         factorisation's own status when it failed (``"degenerate"``, ``"diverged"``, ...).
     message : str
     method : str, one of :data:`METHODS`.
@@ -149,12 +151,24 @@ def observation_grid(model: TurntableModel):
     return uv, ~seen
 
 
-def _sparse_frames_message(inputs: ProblemInputs, missing: np.ndarray) -> str:
-    counts = (~missing).sum(axis=1)
-    bad = np.flatnonzero(counts < MIN_TRACKS_PER_FRAME)
-    return (f"tomasi-kanade needs {MIN_TRACKS_PER_FRAME} tracks in every frame: frames "
-            f"{inputs.frame_ids[bad][:10].tolist()}{' ...' if bad.size > 10 else ''} see "
-            f"{counts[bad][:10].tolist()}")
+def _sparse_message(inputs: ProblemInputs, missing: np.ndarray, method: str) -> str:
+    """Why ``method`` (in :data:`PARTIAL`) cannot take these partial features, or ``""``."""
+    per_frame, per_feature = PARTIAL[method]
+    n_t = inputs.n_track_points
+    seen = ~missing[:, :n_t] if n_t else ~missing[:, n_t::2]     # one column per feature
+    name, ids = ("tracks", inputs.track_ids) if n_t else ("segments", inputs.segment_ids)
+    counts, frames = seen.sum(axis=1), seen.sum(axis=0)
+    if counts.min() < per_frame:
+        bad = np.flatnonzero(counts < per_frame)
+        return (f"{method} needs {per_frame} {name} in every frame: frames "
+                f"{inputs.frame_ids[bad][:10].tolist()}{' ...' if bad.size > 10 else ''} see "
+                f"{counts[bad][:10].tolist()}")
+    if frames.min() < per_feature:
+        bad = np.flatnonzero(frames < per_feature)
+        return (f"{method} needs every one of the {name} in {per_feature} frames: {name} "
+                f"{ids[bad][:10].tolist()}{' ...' if bad.size > 10 else ''} are seen in "
+                f"{frames[bad][:10].tolist()}")
+    return ""
 
 
 def _missing_message(inputs: ProblemInputs, missing: np.ndarray, method: str) -> str:
@@ -266,14 +280,14 @@ def triangulate_segments(segments_px: np.ndarray, R: np.ndarray, t: np.ndarray,
     """3D segments from image segments seen in every frame, poses known.
 
     Each image line back-projects to a plane; the 3D line is the best rank-2 intersection of the
-    planes of all frames. Frame 0's endpoints are carried onto it as in Quan-Kanade's section XII-B:
-    the plane through camera 0 and the image line perpendicular to the segment at the endpoint cuts
-    the 3D line at the endpoint.
+    planes of the frames that see it. The endpoints of the first frame that sees it are carried onto
+    it as in Quan-Kanade's section XII-B: the plane through that camera and the image line
+    perpendicular to the segment at the endpoint cuts the 3D line at the endpoint.
 
     Parameters
     ----------
-    segments_px : (n_frames, n_segments, 2, 2) endpoints in pixels; R, t, K as in
-        :func:`triangulate_points`.
+    segments_px : (n_frames, n_segments, 2, 2) endpoints in pixels, ``NaN`` where a segment is not
+        seen (each needs two frames); R, t, K as in :func:`triangulate_points`.
 
     Returns
     -------
@@ -284,13 +298,15 @@ def triangulate_segments(segments_px: np.ndarray, R: np.ndarray, t: np.ndarray,
     e = np.concatenate([segments_px, np.ones(segments_px.shape[:-1] + (1,))], axis=-1)
     lines = np.cross(e[:, :, 0], e[:, :, 1]) @ K                        # K^T l: calibrated lines
     planes = np.einsum("fsa,fab->sfb", lines, P)
-    planes /= np.linalg.norm(planes, axis=-1, keepdims=True)
+    planes = np.nan_to_num(planes / np.linalg.norm(planes, axis=-1, keepdims=True))   # unseen: 0
     Vt = np.linalg.svd(planes)[2]
     X1, X2 = Vt[:, -2], Vt[:, -1]                                       # (S, 4) spanning the line
-    d = segments_px[0, :, 1] - segments_px[0, :, 0]
+    first = np.argmax(~np.isnan(segments_px[..., 0, 0]), axis=0)        # (S,) first frame seeing it
+    ends = segments_px[first, np.arange(segments_px.shape[1])]         # (S, 2, 2)
+    d = ends[:, 1] - ends[:, 0]
     perp = np.concatenate([np.repeat(d[:, None], 2, axis=1),
-                           -np.einsum("sa,sea->se", d, segments_px[0])[..., None]], axis=-1)
-    cut = (perp @ K) @ P[0]                                             # (S, 2, 4) planes
+                           -np.einsum("sa,sea->se", d, ends)[..., None]], axis=-1)
+    cut = np.einsum("sea,ab,sbc->sec", perp, K, P[first])              # (S, 2, 4) planes
     X = (np.einsum("sea,sa->se", cut, X2)[..., None] * X1[:, None]
          - np.einsum("sea,sa->se", cut, X1)[..., None] * X2[:, None])
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -316,7 +332,7 @@ def relative_to_params(rel: Relative, model: TurntableModel, camera: Camera, uv:
     Parameters
     ----------
     uv : (n_frames, n_points, 2), every observation (for the turntable triangulation), ``NaN``
-        where a track point is not seen (segments must be seen in every frame).
+        where a point or segment is not seen.
     n_track_points : int, points ``0..n-1`` are tracks, the rest segment endpoints in pairs.
     """
     p0 = camera_globals(model, camera)
@@ -352,7 +368,7 @@ def factorise(method: str, uv: np.ndarray, n_track_points: int, K: np.ndarray):
     ----------
     method : {"tomasi-kanade", "quan-kanade", "oliensis"}
     uv : (n_frames, n_points, 2) pixels; points ``n_track_points..`` are segment endpoint pairs;
-        ``NaN`` where not seen (only for ``method`` in :data:`PARTIAL`).
+        ``NaN`` where not seen (only for ``method`` in :data:`PARTIAL`, with its counts).
     K : (3, 3) pinhole matrix.
 
     Returns
@@ -375,7 +391,10 @@ def factorise(method: str, uv: np.ndarray, n_track_points: int, K: np.ndarray):
         if not has_segments:
             raise ValueError("quan-kanade factorises line segments: give Segments, not Tracks")
         rec = quan_kanade.euclidean_upgrade(quan_kanade.quan_kanade(segs))
-        ends = quan_kanade.segment_endpoints_3d(rec, segs, view=0).reshape(-1, 3)
+        # each segment's endpoints from the first frame that sees it
+        first = np.argmax(~np.isnan(segs[..., 0, 0]), axis=0)
+        ends = np.stack([quan_kanade.segment_endpoints_3d(rec, segs, view=f)
+                         for f in range(F)])[first, np.arange(segs.shape[1])].reshape(-1, 3)
         cams = rec.cameras
         cands = [from_weak_perspective(cams[:, :, :3], cams[:, :, 3], ends, K, mirrored)
                  for mirrored in (False, True)]
@@ -425,7 +444,8 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     -------
     Initialisation
         Status ``"ok"`` with ``params``; ``"incomplete"`` when a feature is missing from a frame
-        (Tomasi-Kanade: when a frame sees fewer than 4 tracks);
+        (Tomasi-Kanade, Quan-Kanade: when the partial features are too few, see
+        :data:`PARTIAL`);
         or the factorisation's status when it failed. Bad input raises ``ValueError``.
     """
     if method not in METHODS:
@@ -444,8 +464,9 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     uv, missing = observation_grid(model)
     if missing.any() and method not in PARTIAL:
         return Initialisation(INCOMPLETE, _missing_message(inputs, missing, method), method)
-    if missing.any() and (~missing).sum(axis=1).min() < MIN_TRACKS_PER_FRAME:
-        return Initialisation(INCOMPLETE, _sparse_frames_message(inputs, missing), method)
+    sparse = _sparse_message(inputs, missing, method) if missing.any() else ""
+    if sparse:
+        return Initialisation(INCOMPLETE, sparse, method)
     K = model.K(camera_globals(model, camera))
     status, message, usable, candidates = factorise(method, uv, inputs.n_track_points, K)
     if not usable:

@@ -327,8 +327,42 @@ def test_incomplete_segments_give_a_status_naming_them():
     segs, camera, _ = cube_case(seed=1)
     keep = ~((segs.frame == 5) & (segs.segment == 4))
     segs = Segments(segs.frame[keep], segs.segment[keep], segs.uv1[keep], segs.uv2[keep])
-    init = initial_params("quan-kanade", segs, camera, model_for(segs, "turntable"))
+    init = initial_params("oliensis", segs, camera, model_for(segs, "turntable"))
     assert init.status == INCOMPLETE and "segments [4]" in init.message and "[5]" in init.message
+    # Quan-Kanade takes them, but not a segment seen in 2 frames only
+    keep = (segs.segment != 6) | (segs.frame < 2)
+    segs = Segments(segs.frame[keep], segs.segment[keep], segs.uv1[keep], segs.uv2[keep])
+    init = initial_params("quan-kanade", segs, camera, model_for(segs, "turntable"))
+    assert init.status == INCOMPLETE and "in 3 frames" in init.message
+    assert "segments [6]" in init.message and "[2]" in init.message
+
+
+def test_partial_segments_quan_kanade_start_converges_to_the_exact_structure():
+    # turntable motion; in free motion on these data the mirror probe is a near tie (costs 2.08
+    # and 2.04 after 5 iterations) and picks the reversal, from which the LM ends 80 off: see
+    # docs/initialisers.md
+    motion = "turntable"
+    segs, camera, truth = cube_case(seed=1, dropout=0.15)
+    model = model_for(segs, motion)
+    assert observation_grid(model)[1].mean() > 0.1         # 15 % of the segments dropped
+    init = initial_params("quan-kanade", segs, camera, model)
+    assert init.usable and "missing" in init.message, init.message
+    res = solve_from(segs, camera, motion, init.params)
+    assert res.usable, res.message
+    # as for complete segments: 6-decimal segment files, 1e-4 of a cube of side 100
+    assert align_similarity(res.params.points, truth).rms < 1e-4
+
+
+def test_triangulate_segments_uses_the_frames_that_see_each_segment():
+    rng = np.random.default_rng(3)
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    R, t = random_poses(rng, 5)
+    ends = rng.uniform(-1, 1, (6, 2, 3))
+    seg = np.stack([project(K, R, t, ends[:, 0]), project(K, R, t, ends[:, 1])], axis=2)
+    seg[0, :3] = np.nan                         # segments 0-2 first seen in frame 1
+    seg[2:4, 4] = np.nan
+    # exact data: the endpoints of the first frame that sees each segment (round-off of an SVD)
+    np.testing.assert_allclose(triangulate_segments(seg, R, t, K), ends, atol=1e-9)
 
 
 def test_bad_input_raises():

@@ -946,6 +946,8 @@ def euclidean_upgrade(rec, KKt=None, per_view_scale=True):
     X -= np.sum(X * d, axis=1, keepdims=True) * d
     if rec.status != "ok":
         status, message = rec.status, rec.message
+    else:
+        message = f"{rec.message}; {message}"
     return LineReconstruction(status=status, message=message, usable=(status not in UNUSABLE),
                               cameras=cameras, line_points=X, line_directions=d,
                               residual_px=rec.residual_px,
