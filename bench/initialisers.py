@@ -3,8 +3,8 @@
     python bench/initialisers.py --seeds 5 > table.md
 
 For the paper's sphere (96 points, all tracked), the sphere with partial tracks (``sphere-partial``:
-points turning away are not seen, and 10 % of the rest dropped) and cube-lines (15 segments)
-presets, turntable and free motion, narrow (8 frames, 7-28 deg in all) and wide (> 60 deg)
+points turning away are not seen, and 10 % of the rest dropped) and cube-lines (15 segments; and
+``cube-partial``, 15 % of them dropped) presets, turntable and free motion, narrow (8 frames, 7-28 deg in all) and wide (> 60 deg)
 sequences, zero and 0.5 px noise, every seed runs:
 
 * ``plane, sfm``: :func:`reconstruct.sfm.reconstruct` as the product runs it (flat start, depth
@@ -54,7 +54,8 @@ def sim_case(kind: str, frames: int, step_deg: float, noise: float, seed: int):
         truth = np.asarray(sim.truth["points"])
     else:
         sim = simulate("lines", "szeliski93-cube-lines", tracks_only=True, frames=frames,
-                       step_deg=step_deg, noise=noise, seed=seed)
+                       step_deg=step_deg, noise=noise, seed=seed,
+                       **(dict(dropout=0.15) if kind == "cube-partial" else {}))
         s = sim.segments
         features = Segments(s[:, 0].astype(np.int64), s[:, 1].astype(np.int64), s[:, 2:4], s[:, 4:6])
         truth = np.asarray(sim.truth["points"])[np.asarray(sim.truth["segments"])].reshape(-1, 3)
@@ -152,6 +153,8 @@ CASES = [  # kind, mode, frames, step_deg
     ("sphere-partial", "free", 36, 5.0),
     ("cube", "turntable", 8, 4.0), ("cube", "turntable", 16, 5.0),
     ("cube", "free", 8, 4.0), ("cube", "free", 16, 5.0),
+    ("cube-partial", "turntable", 8, 4.0), ("cube-partial", "turntable", 16, 5.0),
+    ("cube-partial", "free", 8, 4.0), ("cube-partial", "free", 16, 5.0),
 ]
 
 
@@ -159,8 +162,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.5])
-    ap.add_argument("--scene", choices=("sphere", "sphere-partial", "cube"), nargs="+",
-                    default=["sphere", "sphere-partial", "cube"])
+    ap.add_argument("--scene", choices=("sphere", "sphere-partial", "cube", "cube-partial"),
+                    nargs="+", default=["sphere", "sphere-partial", "cube", "cube-partial"])
     args = ap.parse_args(argv)
     print("| scene | motion | frames x step = total (deg) | noise (px) | start | usable | iterations "
           "| probe | start 3D RMS | final 3D RMS | wrong |")
