@@ -22,10 +22,11 @@ recomputation; the uncalibrated variant (section 4) on the same kind of sequence
 cameras whose focal length changes per image; and the intensity variant (section 3.4) on
 ray-traced image sequences of a textured sphere against motion size and noise.
 
-Tomasi--Kanade with missing points (``--part tk``): orthographic scenes, random dropouts and
-turntable-like bands of visibility.
+Missing data (``--part missing``): Tomasi--Kanade on orthographic scenes with random dropouts and
+turntable-like bands of visibility; the line factorisation on the tables' scenes over 8 views with
+lines dropped at random.
 
-Usage: ``python bench/factorization.py [--part qk|tk|ow|ow-bas-relief|ow-direct|ow-projective|all]
+Usage: ``python bench/factorization.py [--part qk|missing|ow|ow-bas-relief|ow-direct|ow-projective|all]
 [--trials N] [--seed S]``; prints markdown tables.
 """
 
@@ -412,11 +413,51 @@ def run_tk_missing(seed, trials):
               f"{np.mean(err[1.0]):.3f} | {np.mean(sig):.3f} | {np.median(its):g} | {bad} |")
 
 
+def run_qk_missing(seed, trials):
+    """The line factorisation with lines missing from some views: the tables' scenes over 8 views
+    (21 lines, +-1.5 px, points = length / 4), each (view, line) dropped with a probability."""
+    print(f"\nQuan-Kanade with missing lines, 8 views, 21 lines, {trials} scenes per row: camera "
+          "misfit up to an affine map (noise-free), mean residual on the segments seen and "
+          "noise-free-midpoint distance in every view (+-1.5 px), scenes whose sub-block start "
+          "was kept\n")
+    print("| dropped | missing | camera misfit, 0 px (max) | residual, +-1.5 px | noise-free "
+          "midpoints, +-1.5 px | sub-block start kept |\n| --- | --- | --- | --- | --- | --- |")
+    for fraction in (0.0, 0.15, 0.3):
+        rng = np.random.default_rng(seed)
+        frac, misfit, res, acc, kept = [], [], [], [], 0
+        for _ in range(trials):
+            cams = affine_cameras(rng, 8)
+            truth = segments_in_cube(rng, cams, 21)
+            miss = rng.uniform(size=(8, 21)) < fraction
+            miss[:, (~miss).sum(axis=0) < 3] = False
+            while (~miss).sum(axis=1).min() < 7:           # every view sees 7 lines
+                miss[np.argmin((~miss).sum(axis=1))] = False
+            frac.append(miss.mean())
+            exact = np.where(miss[..., None, None], np.nan, truth)
+            misfit.append(affine_misfit(qk.quan_kanade(exact).cameras, cams))
+            measured = np.where(miss[..., None, None], np.nan, perturb(rng, truth, 1.5, 0.25))
+            rec = qk.quan_kanade(measured)
+            r, a = errors(rec, measured, truth)     # accuracy in every view, seen or not
+            res.append(r)
+            acc.append(a)
+            kept += "sub-block" in rec.message
+        print(f"| {fraction:g} | {np.mean(frac):.2f} | {np.max(misfit):.1e} | {np.mean(res):.3f} | "
+              f"{np.mean(acc):.3f} | {kept}/{trials} |")
+
+
+def affine_misfit(cams_est, cams_true):
+    """Max relative misfit of ``cams_est = cams_true o (affine map of space)``."""
+    A = np.concatenate([cams_true.reshape(-1, 4), [[0, 0, 0, 1.0]]])
+    B = np.concatenate([cams_est.reshape(-1, 4), [[0, 0, 0, 1.0]]])
+    H = np.linalg.lstsq(A, B, rcond=None)[0]
+    return np.abs(A @ H - B).max() / np.abs(B).max()
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=50, help="random scenes per cell")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--part", choices=("qk", "tk", "ow", "ow-bas-relief", "ow-direct",
+    parser.add_argument("--part", choices=("qk", "missing", "ow", "ow-bas-relief", "ow-direct",
                                            "ow-projective", "all"), default="all")
     args = parser.parse_args(argv)
     if args.trials < 1:
@@ -424,8 +465,9 @@ def main(argv=None):
         return 2
     if args.part in ("qk", "all"):
         run_qk(args)
-    if args.part in ("tk", "all"):
+    if args.part in ("missing", "all"):
         run_tk_missing(args.seed, args.trials)
+        run_qk_missing(args.seed, args.trials)
     if args.part in ("ow", "all"):
         run_ow(args.seed, args.trials)
     if args.part in ("ow-bas-relief", "all"):
