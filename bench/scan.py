@@ -14,13 +14,14 @@ the same number of iterations on the same residuals and analytic Jacobian:
 
     .venv/bin/python bench/scan.py timing --points 2000 10000 --iterations 5 --json out.json
 
-``turn360`` -- a rendered ``turntable-sim`` sequence over a full turn (72 frames of 5°), tracked
-(KLT and monotonicity) and reconstructed with the camera known and with the camera estimated from
-the default guess: 3D error after the best similarity for the tracks that follow a true point
-(``match_tracks``), distance of every point to the true surface (camera known: the object frame is
-the truth's), angle steps. Figure ``docs/images/scan_turn360.png``.
+``turn360`` -- a rendered ``turntable-sim`` sequence over a full turn, tracked with the settings
+of :func:`turn360_trackers` and reconstructed with the camera known and (unless ``--no-guess``)
+with the camera estimated from the default guess: every track's truth class
+(:func:`classify_tracks`), 3D error after the best similarity for the tracks that follow a true
+point (``match_tracks``), distance of every point to the true surface (camera known: the object
+frame is the truth's) and its share per track class, angle steps, focal length.
 
-    .venv/bin/python bench/scan.py turn360 SEQ_DIR --figure docs/images/scan_turn360.png
+    .venv/bin/python bench/scan.py turn360 SEQ_DIR --figure docs/images/scan_turn360_cube.png
 
 ``dinosaur`` -- the Oxford dinosaur tracks (36 views, no calibration: camera from the default
 guess, refined): recovered angle steps against those of Oxford's camera matrices, median
@@ -265,7 +266,8 @@ def classify_tracks(truth: dict, tracks: Tracks) -> dict:
     ``crosses-silhouette`` (some rays miss), ``jumps`` (the distance to ``X``'s projection changes
     by more than 2 px between consecutive frames: a switch to another feature), ``slides`` (that
     distance exceeds 2 px), ``drifts`` (its RMS exceeds 0.7 px), else ``fixed``. On the simulator's
-    own blob centroids 118 of 123 cube tracks are ``fixed`` (the rest: blobs across a cube edge).
+    own blob centroids (72 frames of 5°, seed 5) 118 of 123 cube tracks and all 120 sphere tracks
+    are ``fixed`` (the other 5: blobs across a cube edge).
     """
     rig, shape = truth_rig_shape(truth)
     X = backproject_to_surface(rig, shape, tracks)

@@ -86,6 +86,15 @@ def track_classes(images, truth, **options):
     return Counter(kind for kind, _ in classes.values())
 
 
+def test_truth_classifier_finds_the_rendered_blob_centres_fixed(small_cube):
+    images, truth = small_cube
+    tracks = truth_tracks(truth, "centroids_px")
+    kinds = Counter(kind for kind, _ in load_bench_scan().classify_tracks(truth, tracks).values())
+    # measured 79 of 80 fixed; the other is a blob across a cube edge, whose rendered centroid
+    # leaves the surface point's projection
+    assert kinds["fixed"] >= 0.95 * tracks.n_tracks
+
+
 def test_false_track_filters_remove_truth_classified_bad_tracks(small_cube):
     images, truth = small_cube
     # Linking by the last velocity needs a radius above the 6.5 px step, so new tracks often
