@@ -338,9 +338,9 @@ def test_incomplete_segments_give_a_status_naming_them():
 
 
 def test_partial_segments_quan_kanade_start_converges_to_the_exact_structure():
-    # turntable motion; in free motion on these data the mirror probe is a near tie (costs 2.08
-    # and 2.04 after 5 iterations) and picks the reversal, from which the LM ends 80 off: see
-    # docs/initialisers.md
+    # turntable motion (only the factorisation's rotations are used); in free motion on these
+    # close views (28 deg) the upgraded structure itself is ~56 off and the LM from it ends 80 off
+    # (docs/initialisers.md)
     motion = "turntable"
     segs, camera, truth = cube_case(seed=1, dropout=0.15)
     model = model_for(segs, motion)
