@@ -33,7 +33,10 @@ On a turntable (``GridTracker(..., turntable=True)``) a frame is also checked ag
 one (:func:`turntable_residual_px`): the grid lies in the table plane, so mapped back through the
 last good frame's homography its dots must be a rigid turn and shift of the grid. A frame that is
 not (a frame of another sequence, another tilt or distance) is reported ``"rejected: ..."`` and
-skipped, and the following frames are tracked from the last good frame, not from it.
+skipped, and the following frames are tracked from the last good frame, not from it. The first
+labelled frame cannot be checked so: when more frames are rejected against it than accepted, it is
+taken for the odd one and the sequence is tracked again without it
+(:func:`without_a_foreign_first_frame`).
 """
 
 from __future__ import annotations
@@ -594,12 +597,54 @@ def track_grid(centres_per_frame, target: DotGrid, *, areas_per_frame=None, **tr
     -------
     list of GridLabels, one per frame (``status`` says which were not found).
     """
-    tracker = GridTracker(target, **tracker_kwargs)
-    out = []
-    for j, centres in enumerate(centres_per_frame):
-        labels = tracker.label(j, centres, None if areas_per_frame is None else areas_per_frame[j])
-        out.append(tracker.accept(j, labels))
-    return out
+    def track(skip):
+        tracker = GridTracker(target, **tracker_kwargs)
+        out = []
+        for j, centres in enumerate(centres_per_frame):
+            if j in skip:
+                out.append(_not_found(target, "skipped"))
+                continue
+            labels = tracker.label(j, centres, None if areas_per_frame is None else areas_per_frame[j])
+            out.append(tracker.accept(j, labels))
+        return out, None
+
+    if not tracker_kwargs.get("turntable"):
+        return track(frozenset())[0]
+    return without_a_foreign_first_frame(track)[0]
+
+
+def without_a_foreign_first_frame(track):
+    """Track a turntable sequence again without its first labelled frame if that one is the odd one.
+
+    The turntable check (:meth:`GridTracker.vet`) trusts the first labelled frame. When more frames
+    are rejected against it than accepted after it, the sequence is tracked again without it, and
+    the run labelling more frames is kept, with that frame ``"rejected: ..."``.
+
+    Parameters
+    ----------
+    track : callable(skip: frozenset of frame numbers) -> (list of GridLabels, payload)
+        Labels the sequence (a ``"not found"`` placeholder for every skipped frame).
+
+    Returns
+    -------
+    (list of GridLabels, payload) of the run kept.
+    """
+    labels, payload = track(frozenset())
+    found = [j for j, lab in enumerate(labels) if lab.found]
+    n_rejected = sum(lab.status.startswith(REJECTED) for lab in labels)
+    if not found or n_rejected <= len(found) - 1:
+        return labels, payload
+    first = found[0]
+    again, payload_again = track(frozenset({first}))
+    n_again = sum(lab.found for lab in again)
+    if n_again <= len(found):
+        return labels, payload
+    odd = labels[first]
+    again[first] = GridLabels(odd.uv, odd.detection_index,
+                              f"{REJECTED}: the {n_again} frames found without it are turntable turns "
+                              "of each other, not of it: another tilt, distance or sequence",
+                              odd.H_img_obj, odd.rms_px)
+    return again, payload_again
 
 
 def track_images(images, target: DotGrid, *, radius_range_px=(3.0, 40.0), detect_kwargs=None,

@@ -228,23 +228,42 @@ def test_without_screening_spurious_labels_spoil_the_least_squares_solve():
     assert not plain["usable"] or max(_in_clean_sigmas(plain, clean)) > 10.0, plain
 
 
-def test_a_foreign_first_frame_is_refused_with_the_reason():
+def test_a_foreign_first_frame_is_rejected_and_the_rest_used():
     """The check trusts the first labelled frame: when that one is of another sequence, every
-    later frame is rejected against it, and the calibration is refused saying so (not used)."""
+    later frame is rejected against it; the sequence is then tracked again without it, and the
+    five right frames calibrate, the first one rejected with its reason."""
     from calib.calibrate import GridObservations
     from calib.grid import track_grid
     from turntable_sim.presets import simulate
 
     def centroids(**rig):
-        truth = simulate("grid", "szeliski93-calib", frames=6, tracks_only=True, **rig).truth
-        return [np.array([p for p in fr if p is not None], float) for fr in truth["centroids_px"]]
+        sim = simulate("grid", "szeliski93-calib", frames=6, tracks_only=True, **rig)
+        return [np.array([p for p in fr if p is not None], float) for fr in sim.truth["centroids_px"]], sim.truth
 
-    frames = centroids(**RIG)
-    frames[0] = centroids(**dict(RIG, tilt_deg=120.0))[0]
+    frames, truth = centroids(**RIG)
+    frames[0] = centroids(**dict(RIG, tilt_deg=120.0))[0][0]
     labels = track_grid(frames, TARGET, turntable=True)
-    assert labels[0].found and all(lab.status.startswith("rejected") for lab in labels[1:])
+    assert labels[0].status.startswith("rejected: the 5 frames found without it"), labels[0].status
+    assert all(lab.found for lab in labels[1:]), [lab.status for lab in labels]
+    # tracked in one labelling from frame 1 on: a 90-degree slip would show as a 90-degree jump
     uv = np.array([lab.uv if lab.found else np.full((TARGET.n_dots, 2), np.nan) for lab in labels])
-    result = calibrate(GridObservations(TARGET, RIG["image_size"], uv, [lab.status for lab in labels]),
+    result = calibrate(GridObservations(TARGET, RIG["image_size"], uv, [lab.status for lab in labels]))
+    assert result.usable, result.message
+    steps = np.diff(np.array(result.to_json()["angles_deg"][1:], float))
+    # exact centroids, no noise: the 10-degree steps to the solver's tolerance; 0.01 deg is far
+    # below a slipped labelling's 90 degrees
+    np.testing.assert_allclose(steps, np.diff(truth["angles_deg"][1:]), atol=0.01)
+
+
+def test_when_most_frames_are_rejected_the_calibration_says_so():
+    """Frames rejected as no turntable turn are counted in the refusal's message (here all but
+    the first two, as if the grid had been moved on the table after them)."""
+    from calib.calibrate import GridObservations
+
+    status = ["found", "tracked"] + ["rejected: no turntable turn of frame 1 (...)"] * 4
+    uv = np.full((6, TARGET.n_dots, 2), np.nan)
+    uv[:2] = TARGET.points_in_obj()[:, :2] + 160.0  # any two labelled frames
+    result = calibrate(GridObservations(TARGET, RIG["image_size"], uv, status),
                        CalibrationOptions(min_frames=3))
     assert result.status == "too few frames" and not result.usable
-    assert "found in 1 of 6 images (5 more rejected as no turntable turn" in result.message
+    assert "found in 2 of 6 images (4 more rejected as no turntable turn" in result.message
