@@ -339,7 +339,7 @@ def test_incomplete_segments_give_a_status_naming_them():
 
 def test_partial_segments_quan_kanade_start_converges_to_the_exact_structure():
     # turntable motion (only the factorisation's rotations are used); in free motion on these
-    # close views (28 deg) the upgraded structure itself is ~56 off and the LM from it ends 80 off
+    # close views (28 deg) the start itself is 78 off and the LM from it ends 80 off
     # (docs/initialisers.md)
     motion = "turntable"
     segs, camera, truth = cube_case(seed=1, dropout=0.15)
