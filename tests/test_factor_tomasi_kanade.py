@@ -223,3 +223,25 @@ def test_real_dinosaur_turntable_steps_are_ten_degrees():
     axes = steps.as_rotvec() / steps.magnitude()[:, None]
     mean_axis = axes.mean(axis=0) / np.linalg.norm(axes.mean(axis=0))
     assert np.all(np.degrees(np.arccos(np.clip(axes @ mean_axis, -1, 1))) < 1)
+
+
+def test_real_dinosaur_partial_tracks_turn_ten_degrees_per_frame():
+    """Supplementary real-data check with missing points: frames 20-24 with every track seen in
+    two of them (884 tracks, 41 % of the observations missing) instead of the 137 complete ones."""
+    path = REALDATA / "oxford_dinosaur" / "viff.xy"
+    if not path.exists():
+        pytest.skip(f"real data not found at {path}")
+    d = np.loadtxt(path)
+    first, k = 20, 5
+    window = d[:, 2 * first:2 * (first + k)].reshape(len(d), k, 2)
+    seen = np.all(window >= 0, axis=-1)
+    keep = seen.sum(axis=1) >= 2
+    uv = np.where(seen[keep][..., None], window[keep], np.nan).transpose(1, 0, 2)[..., ::-1]
+    res = tomasi_kanade(uv, camera="weak_perspective")
+    assert res.status == "ok" and uv.shape[1] == 884 and res.alternations > 0
+    # tracking noise, perspective and the outlier tracks the complete window excludes: 0.80 px
+    assert res.sigma_px < 1.0
+    steps = Rotation.from_matrix(res.R_cam_world[1:] @ res.R_cam_world[:-1].transpose(0, 2, 1))
+    # measured 9.3-11.9 deg: the partial tracks pull the steps up to 2 deg off the 9.987 mean
+    # (complete tracks: 0.5 deg), bound 2.5
+    assert np.all(np.abs(np.degrees(steps.magnitude()) - 9.987) < 2.5)
