@@ -1051,8 +1051,10 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
     return res, history, model, points, obs, verdict
 
 
-def point_sigma_median(model: TurntableModel, params: Params, sigma: float, solver: str) -> float:
-    """Median over the points of ``sqrt(trace C_i)``, ``C_i`` the marginal covariance of point ``i``
+def point_sigma_median(model: TurntableModel, params: Params, sigma: float, solver: str,
+                       reported: np.ndarray) -> float:
+    """Median over the ``reported (n_points,)`` points of ``sqrt(trace C_i)``, ``C_i`` the marginal
+    covariance of point ``i``
     at ``params``, in scene units, at the noise the residuals show (the covariance for the stated
     noise times ``sigma``, :func:`residual_sigma`). ``inf`` when the normal equations are singular
     (an undetermined structure).
@@ -1066,7 +1068,7 @@ def point_sigma_median(model: TurntableModel, params: Params, sigma: float, solv
                                             reject_sigma=None, compute_covariance=True))
     if not res.usable or res.covariance is None:
         return float("inf")
-    trace = np.trace(res.covariance.points, axis1=1, axis2=2)
+    trace = np.trace(res.covariance.points, axis1=1, axis2=2)[reported]
     return float(np.sqrt(np.median(trace)) * sigma)
 
 
@@ -1256,8 +1258,9 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     if options.refine_camera and m_final.motion == "turntable":
         params = turn_to_convention(m_final, params)
     behind = int(np.sum(~m_final.in_front(params)))
-    point_sigma = point_sigma_median(m_final, params, residual_sigma(m_final, params, rejected),
-                                     options.solver)
+    # the covariance of the solve (every point it used), over the points reported
+    point_sigma = point_sigma_median(model, res.params, residual_sigma(m_final, params, rejected),
+                                     options.solver, keep)
     X = params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
     status, why = usability(stages, behind, point_sigma, size)
