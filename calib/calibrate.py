@@ -261,10 +261,7 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
             all_dots.append(dots)
         return all_labels, all_dots
 
-    if motion == "turntable":
-        all_labels, all_dots = without_a_foreign_first_frame(track)
-    else:
-        all_labels, all_dots = track(frozenset())
+    all_labels, all_dots = without_a_foreign_first_frame(track, motion == "turntable")
     uv = np.array([lab.uv if lab.found else np.full((target.n_dots, 2), np.nan) for lab in all_labels])
     return GridObservations(target, (size[1], size[0]), uv, [lab.status for lab in all_labels],
                             image_paths, all_labels, all_dots)

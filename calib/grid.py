@@ -608,13 +608,11 @@ def track_grid(centres_per_frame, target: DotGrid, *, areas_per_frame=None, **tr
             out.append(tracker.accept(j, labels))
         return out, None
 
-    if not tracker_kwargs.get("turntable"):
-        return track(frozenset())[0]
-    return without_a_foreign_first_frame(track)[0]
+    return without_a_foreign_first_frame(track, tracker_kwargs.get("turntable", False))[0]
 
 
-def without_a_foreign_first_frame(track):
-    """Track a turntable sequence again without its first labelled frame if that one is the odd one.
+def without_a_foreign_first_frame(track, turntable: bool):
+    """Track a sequence; on a turntable again without its first labelled frame if that is the odd one.
 
     The turntable check (:meth:`GridTracker.vet`) trusts the first labelled frame. When more frames
     are rejected against it than accepted after it, the sequence is tracked again without it, and
@@ -624,12 +622,16 @@ def without_a_foreign_first_frame(track):
     ----------
     track : callable(skip: frozenset of frame numbers) -> (list of GridLabels, payload)
         Labels the sequence (a ``"not found"`` placeholder for every skipped frame).
+    turntable : bool
+        False: ``track`` once, nothing skipped.
 
     Returns
     -------
     (list of GridLabels, payload) of the run kept.
     """
     labels, payload = track(frozenset())
+    if not turntable:
+        return labels, payload
     found = [j for j, lab in enumerate(labels) if lab.found]
     n_rejected = sum(lab.status.startswith(REJECTED) for lab in labels)
     if not found or n_rejected <= len(found) - 1:
@@ -662,27 +664,31 @@ def track_images(images, target: DotGrid, *, radius_range_px=(3.0, 40.0), detect
     detections.
     """
     detect_kwargs = dict(detect_kwargs or {})
-    tracker = GridTracker(target, **tracker_kwargs)
-    labels_out, dots_out = [], []
-    for j, image in enumerate(images):
-        if image is None:
-            labels_out.append(_not_found(target, "no image"))
-            dots_out.append(None)
-            continue
-        prediction = tracker.predict(j)
-        labels = None
-        if prediction is not None:
-            near = detect_dots(image, radius_range_px, near_uv=prediction[0],
-                               near_radius_px=float(np.max(prediction[1])), **detect_kwargs)
-            labels = associate(near.centres_uv, *prediction, target,
-                               min_fraction=tracker.min_fraction)
-            dots = near
-        if labels is None or not labels.found:
-            dots = detect_dots(image, radius_range_px, **detect_kwargs)
-            labels = tracker.label(j, dots.centres_uv, dots.areas_px)
-        labels_out.append(tracker.accept(j, labels))
-        dots_out.append(dots)
-    return labels_out, dots_out
+
+    def track(skip):
+        tracker = GridTracker(target, **tracker_kwargs)
+        labels_out, dots_out = [], []
+        for j, image in enumerate(images):
+            if image is None or j in skip:
+                labels_out.append(_not_found(target, "no image" if image is None else "skipped"))
+                dots_out.append(None)
+                continue
+            prediction = tracker.predict(j)
+            labels = None
+            if prediction is not None:
+                near = detect_dots(image, radius_range_px, near_uv=prediction[0],
+                                   near_radius_px=float(np.max(prediction[1])), **detect_kwargs)
+                labels = associate(near.centres_uv, *prediction, target,
+                                   min_fraction=tracker.min_fraction)
+                dots = near
+            if labels is None or not labels.found:
+                dots = detect_dots(image, radius_range_px, **detect_kwargs)
+                labels = tracker.label(j, dots.centres_uv, dots.areas_px)
+            labels_out.append(tracker.accept(j, labels))
+            dots_out.append(dots)
+        return labels_out, dots_out
+
+    return without_a_foreign_first_frame(track, tracker_kwargs.get("turntable", False))
 
 
 def draw_labels(image, labels: GridLabels, target: DotGrid, dots: Dots | None = None) -> np.ndarray:
