@@ -312,12 +312,13 @@ def turn360_trackers(truth: dict, min_span_deg: float) -> dict:
     The tuned trackers keep tracks of at least ``min_span_deg / step`` frames (at least 2): a
     track over a short arc pins its point's depth only loosely.
 
-    ``klt`` is the command's default; the others set their scale from the blob radius ``r`` in
-    pixels as docs/tracking.md recommends: KLT with a Shi–Tomasi block of the blob diameter, the
-    monotonicity band-pass ``0.4 r`` / ``1.2 r`` with a deadband of 3 noise sigmas, linked through
-    Lucas–Kanade flow within 3 px (``predict="flow"``), both polarities or the texture's (dark);
-    ``mono-velocity`` links as the paper's tracker, by the last velocity, within 3 px per degree
-    of the true step (blobs move up to 2.6 px per degree in these scenes).
+    ``klt`` and ``mono-default`` are the command's defaults; the others set their scale from the
+    blob radius ``r`` in pixels as docs/tracking.md recommends: KLT with a Shi–Tomasi block of the
+    blob diameter, the monotonicity band-pass ``0.4 r`` / ``1.2 r`` with a deadband of 3 noise
+    sigmas, linked through Lucas–Kanade flow within 3 px (``predict="flow"``), both polarities or
+    the texture's (dark); ``mono-velocity`` links by the last velocity, as the tracker did before
+    flow prediction, within 3 px per degree of the true step (blobs move up to 2.6 px per degree
+    in these scenes).
     """
     from reconstruct.tracking import (KltOptions, MonotonicityOptions, deadband_for_noise, track_klt,
                                       track_monotonicity)
@@ -330,6 +331,7 @@ def turn360_trackers(truth: dict, min_span_deg: float) -> dict:
                                n_dead=deadband_for_noise(truth["render"]["noise_gray"], s, 3 * s),
                                predict="flow", min_length=min_length)
     return {"klt": (track_klt, KltOptions()),
+            "mono-default": (track_monotonicity, MonotonicityOptions()),
             "klt-blob": (track_klt, KltOptions(block_size=block, min_length=min_length)),
             "mono": (track_monotonicity, mono),
             "mono-dark": (track_monotonicity, replace(mono, polarity="dark")),
@@ -426,7 +428,7 @@ def main(argv=None):
     r.add_argument("seq")
     r.add_argument("--figure", default=None)
     r.add_argument("--trackers", nargs="+", default=["klt", "klt-blob", "mono", "mono-dark"],
-                   choices=["klt", "klt-blob", "mono", "mono-dark", "mono-velocity"])
+                   choices=["klt", "klt-blob", "mono", "mono-dark", "mono-velocity", "mono-default"])
     r.add_argument("--min-span-deg", type=float, default=40.0,
                    help="shortest turn a track of the tuned trackers must span (8 frames of 5 deg)")
     r.add_argument("--no-guess", dest="guess", action="store_false",

@@ -296,7 +296,8 @@ class MonotonicityOptions:
         flow predicts to a pixel or two; with ``predict="velocity"`` it must exceed the motion of
         a new track's first step.
     min_length : int
-        Shortest track kept, in frames, ``>= 2``.
+        Shortest track kept, in frames, ``>= 2``. Tracks of 2–3 frames pin their point's depth
+        only loosely and carry most of a reconstruction's 3D error.
     predict : {"flow", "velocity"}
         How a track's next position is predicted: pyramidal Lucas–Kanade flow of the image
         (window ``flow_win_px``, 3 pyramid levels; the last velocity where the flow fails), or its
@@ -316,7 +317,7 @@ class MonotonicityOptions:
     polarity: str = "both"
     subpixel: bool = True
     max_disp_px: float = 2.0
-    min_length: int = 2
+    min_length: int = 4
     predict: str = "flow"
     flow_win_px: int = 21
     max_accel_px: float | None = None

@@ -225,8 +225,10 @@ def test_flow_prediction_follows_steps_larger_than_half_the_blob_spacing():
     # Blobs 12-24 px apart drifting 12 px a frame: from a new track's zero velocity the nearest
     # blob is often the neighbour; Lucas-Kanade flow predicts every blob to well within 2 px.
     images, truth = blob_sequence(seed=10, n_frames=6, shape=(160, 240), step_deg=0.0, drift_px=12.0)
-    velocity = track_monotonicity(images, MonotonicityOptions(max_disp_px=15.0, predict="velocity"))
-    flow = track_monotonicity(images, MonotonicityOptions(max_disp_px=2.0, predict="flow"))
+    linking = dict(min_length=2)  # judge the links, not the lengths
+    velocity = track_monotonicity(images, MonotonicityOptions(max_disp_px=15.0, predict="velocity",
+                                                              **linking))
+    flow = track_monotonicity(images, MonotonicityOptions(max_disp_px=2.0, predict="flow", **linking))
     velocity, flow = velocity.tracks, flow.tracks
     by_velocity, by_flow = score_tracks(velocity, truth), score_tracks(flow, truth)
     assert by_velocity.fraction_tracked < 0.6  # measured 0.46, 131 tracks for 84 blobs

@@ -40,8 +40,9 @@ def test_monotonicity_tracks_the_rendered_blobs(sphere):
                                n_dead=deadband_for_noise(noise, s, 3 * s))
     result = track_monotonicity(images, opts)
     score = score_tracks(result.tracks, truth_tracks(truth, "centroids_px"))
-    # measured: 89 % of the points seen, RMS 0.16 px against the rendered blob centroids, 75
-    # tracks for 72 matches, no switches. Misses are blobs foreshortened at the limb.
+    # measured: 85 % of the points seen (tracks of 4+ frames), RMS 0.15 px against the rendered
+    # blob centroids, 69 tracks for 68 matches, no switches. Misses are blobs foreshortened at
+    # the limb and blobs seen in fewer than 4 of the 6 frames.
     assert score.fraction_tracked > 0.8
     assert score.rms_px < 0.3
     assert score.n_wrong_obs == 0
@@ -79,7 +80,7 @@ def small_cube():
 
 def track_classes(images, truth, **options):
     s = 1.0  # 0.4 x the blob radius in pixels
-    opts = MonotonicityOptions(sigma_low_px=s, sigma_high_px=3 * s, max_blob_px=40,
+    opts = MonotonicityOptions(sigma_low_px=s, sigma_high_px=3 * s, max_blob_px=40, min_length=2,
                                n_dead=deadband_for_noise(truth["render"]["noise_gray"], s, 3 * s),
                                **options)
     classes = load_bench_scan().classify_tracks(truth, track_monotonicity(images, opts).tracks)
