@@ -25,9 +25,9 @@ ends at the first frame where its feature is not found again.
 5. Linking (the paper names no rule): each track's next position is predicted by pyramidal
    Lucas–Kanade flow of the image at its last position (``predict="flow"``, the default), which
    follows steps larger than the blob spacing, or from its last velocity (zero for a new track;
-   ``predict="velocity"``, nearest-neighbour linking as in Kories & Zimmermann); a prediction and
-   a blob of the same polarity are joined if each is the other's nearest within ``max_disp_px``.
-   Unmatched blobs start new tracks.
+   ``predict="velocity"``, nearest-neighbour linking); a prediction and a blob of the same
+   polarity are joined if each is the other's nearest within ``max_disp_px``. Unmatched blobs
+   start new tracks.
 
 **KLT tracker**: OpenCV's Shi–Tomasi corners (``goodFeaturesToTrack``, on whole pixels:
 ``cornerSubPix`` is not used because on blob-like features it walks up to 3 px off the centre),
@@ -63,6 +63,7 @@ NO_FEATURES = "no_features"
 NO_TRACKS = "no_tracks"
 
 BRIGHT, DARK = 1, -1
+FLOW_LEVELS = 3  # pyramid levels of the monotonicity tracker's flow prediction
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
@@ -134,6 +135,22 @@ def _check_images(images) -> list[np.ndarray]:
 
 def _progress(n_frames: int, progress: bool, desc: str):
     return tqdm(total=n_frames, disable=not progress, desc=desc, unit="frame")
+
+
+def _as_uint8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return np.ascontiguousarray(image)
+    return np.round(image).astype(np.uint8)
+
+
+def _lk(prev8, next8, uv: np.ndarray, win_size: int, max_level: int, min_eig: float = 1e-3):
+    """Lucas–Kanade flow of ``uv`` from ``prev8`` to ``next8``: ``(new_uv (M, 2), ok (M,))``."""
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
+    new, status, _ = cv2.calcOpticalFlowPyrLK(
+        prev8, next8, uv.astype(np.float32).reshape(-1, 1, 2), None,
+        winSize=(win_size, win_size), maxLevel=max_level,
+        criteria=criteria, minEigThreshold=min_eig)
+    return new.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool)
 
 
 # -- the monotonicity operator --------------------------------------------------------------------------
@@ -520,7 +537,7 @@ def track_monotonicity(images, options: MonotonicityOptions = MonotonicityOption
             vel = np.zeros_like(uv)
             predicted = last_uv + last_vel
             if images8 is not None and f > 0 and len(last_uv):
-                flow, ok = _lk(images8[f - 1], images8[f], last_uv, options.flow_win_px, 3)
+                flow, ok = _lk(images8[f - 1], images8[f], last_uv, options.flow_win_px, FLOW_LEVELS)
                 predicted[ok] = flow[ok]
             for p in (BRIGHT, DARK):
                 a, b = np.flatnonzero(last_pol == p), np.flatnonzero(pol == p)
@@ -601,12 +618,6 @@ class KltOptions:
         _check_max_accel(self.max_accel_px)
 
 
-def _as_uint8(image: np.ndarray) -> np.ndarray:
-    if image.dtype == np.uint8:
-        return np.ascontiguousarray(image)
-    return np.round(image).astype(np.uint8)
-
-
 def _detect_corners(image8: np.ndarray, existing_uv: np.ndarray, options: KltOptions) -> np.ndarray:
     """Shi–Tomasi corners ``(M, 2)`` at least ``min_distance_px`` from ``existing_uv``.
 
@@ -631,16 +642,6 @@ def _detect_corners(image8: np.ndarray, existing_uv: np.ndarray, options: KltOpt
 def _inside(uv: np.ndarray, shape) -> np.ndarray:
     h, w = shape
     return ((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5))
-
-
-def _lk(prev8, next8, uv: np.ndarray, win_size: int, max_level: int, min_eig: float = 1e-3):
-    """Lucas–Kanade flow of ``uv`` from ``prev8`` to ``next8``: ``(new_uv (M, 2), ok (M,))``."""
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
-    new, status, _ = cv2.calcOpticalFlowPyrLK(
-        prev8, next8, uv.astype(np.float32).reshape(-1, 1, 2), None,
-        winSize=(win_size, win_size), maxLevel=max_level,
-        criteria=criteria, minEigThreshold=min_eig)
-    return new.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool)
 
 
 def track_klt(images, options: KltOptions = KltOptions(), progress: bool = False) -> TrackingResult:
