@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reconstruct.tracking import track_klt
+from reconstruct.tracking import MonotonicityOptions, track_klt, track_monotonicity
 
 DINO = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "oxford_dinosaur"
-N_FRAMES = 6  # 10 degrees apart; enough for 3+ frame tracks and fast (~0.3 s)
+N_FRAMES = 6  # 10 degrees apart; enough for 3+ frame tracks and fast (~0.3 s KLT, ~1 s monotonicity)
 
 
 def load_dino(n_frames):
@@ -51,3 +51,23 @@ def test_klt_tracks_on_the_dinosaur_agree_with_its_cameras():
     # Static background corners and drift onto occluding contours make up the rest.
     assert np.mean(errors < 1.0) > 0.8
     assert np.median(errors) < 0.4
+
+
+def test_monotonicity_tracks_on_the_dinosaur_agree_with_its_cameras():
+    # Features move 20-40 px a view while the blobs lie ~14 px apart: linking by the last velocity
+    # guesses (measured 15 % of 713 tracks below 1 px); the flow prediction (default) links them.
+    images, P = load_dino(N_FRAMES)
+    errors = {}
+    for predict, options in (("flow", MonotonicityOptions()),
+                             ("velocity", MonotonicityOptions(predict="velocity", max_disp_px=15,
+                                                              n_dead=3))):
+        tracks = track_monotonicity(images, options).tracks
+        errors[predict] = np.array([reprojection_rms_px(P, tracks.frame[tracks.track == t],
+                                                        tracks.uv[tracks.track == t])
+                                    for t in np.unique(tracks.track)])
+    flow = errors["flow"]
+    assert flow.size > 800  # measured 1169 tracks of 4+ frames
+    # measured 91 % below 1 px, median 0.26 px (KLT on the same frames: 90 %, 0.23 px)
+    assert np.mean(flow < 1.0) > 0.8
+    assert np.median(flow) < 0.4
+    assert np.mean(errors["velocity"] < 1.0) < 0.3  # measured 0.15: the failure the flow fixes
