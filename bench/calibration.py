@@ -312,7 +312,7 @@ def _efficiency_rows(name, draws_uv, truth, projection, correct_bias):
     return rms, sig, np.mean(errs, axis=0)
 
 
-def efficiency(draws: int, image_draws: int, image_frames: int) -> None:
+def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int = 4) -> None:
     rows = []
     for name, rig in RIGS.items():
         truth = simulate("grid", "szeliski93-calib", frames=48, tracks_only=True, **rig).truth
@@ -327,12 +327,14 @@ def efficiency(draws: int, image_draws: int, image_frames: int) -> None:
         # images: every draw rendered afresh (only the sensor noise differs), detected and calibrated
         uvs, truth_i = [], None
         for s in range(image_draws):
-            sim, _ = render(rig, frames=image_frames, seed=1000 + s, step_deg=90.0 / image_frames)
+            sim, _ = render(rig, frames=image_frames, seed=1000 + s, step_deg=90.0 / image_frames,
+                            supersample=supersample)
             truth_i = sim.truth
             uvs.append(observe_images(sim.images, TARGET).uv)
         if image_draws:
             rms, sig, mean = _efficiency_rows(name, uvs, truth_i, "pinhole", True)
-            rows.append([name, f"images, {image_frames} frames, noise {IMAGE_NOISE} grey", "pinhole", image_draws]
+            rows.append([name, f"images, {image_frames} frames, noise {IMAGE_NOISE} grey, supersample {supersample}",
+                         "pinhole", image_draws]
                         + [f"{fmt(r, 3)} / {fmt(s, 3)} = {r / s:.2f}" for r, s in zip(rms, sig)])
             emit("efficiency", rig=name, source="images", projection="pinhole", rms=rms, sigma=sig, mean=mean)
             rows.append([name, "  (mean error of the image draws)", "", "", fmt(mean[0], 3), fmt(mean[1], 3),
@@ -392,13 +394,15 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=100, help="track draws per rig (efficiency)")
     ap.add_argument("--image-draws", type=int, default=50, help="rendered draws per rig (efficiency)")
     ap.add_argument("--image-frames", type=int, default=8, help="frames per rendered draw (efficiency)")
+    ap.add_argument("--image-supersample", type=int, default=4,
+                    help="renderer samples per pixel along each axis (efficiency; the preset's is 4)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per measurement on stderr")
     args = ap.parse_args(argv)
     EMIT_JSON = args.json
     sections = ("accuracy", "convergence", "efficiency", "boofcv") if args.section == "all" else (args.section,)
     for s in sections:
         if s == "efficiency":
-            efficiency(args.draws, args.image_draws, args.image_frames)
+            efficiency(args.draws, args.image_draws, args.image_frames, args.image_supersample)
         else:
             globals()[s]()
         print()

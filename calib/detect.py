@@ -19,8 +19,10 @@ Pipeline (Szeliski & Kang 1993, section 7, plus a sub-pixel stage):
    level with OpenCV's centres). Coverage of each pixel is
    ``clip((b - I) / (kappa b), 0, 1)`` with ``b`` the background plane and ``kappa`` the blob's
    contrast; a multiplicative illumination change cancels in this ratio. The centre is the
-   coverage-weighted centroid over the blob dilated by a blur margin, the area the summed coverage and
-   the ellipse comes from the coverage's second moments.
+   coverage-weighted centroid over the blob dilated by a blur margin, with the blur tails of other
+   dark regions (neighbours, the sheet's edge) within reach measured beside the dot and subtracted;
+   the area is the summed coverage and the ellipse comes from the coverage's second moments, both
+   over that support split Voronoi-wise from the other dark regions.
 
 Pixel convention: ``(u, v)`` = (column, row), origin at the centre of the top-left pixel.
 
@@ -37,12 +39,15 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import ndtri
 
 _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 # summed coverage / area of the moments ellipse: 1 for a filled ellipse (0.95 for a square); blur
 # inflates the moments (a 3 px semi-axis under 0.7 px blur gives 0.8, a 2 px one under 1.5 px
 # blur 0.55), a ring or crescent of width w and radius R gives about w / R
 _ELLIPSE_FILL_RANGE = (0.5, 1.3)
+_TAIL_REACH_PX = 2.5  # another dark region's blur tail is subtracted this far from it (pixels)
+_TAIL_ZERO_PX = 1.0  # nearer than this to another dark region, a pixel is counted as not this dot's
 _MIN_BACKGROUND_PX = 10  # bright pixels needed around a blob for its background plane (3 unknowns)
 
 
@@ -205,6 +210,63 @@ def _moments_ellipse(cov_w, uu, vv):
     return cu, cv, m, (cu, cv, semi_major, semi_minor, angle)
 
 
+def _smooth_distance_px(region: np.ndarray, scale_px: float = 1.0) -> np.ndarray:
+    """Smooth signed distance (pixels, negative inside) to a pixel ``region``:
+    ``-scale Phi^-1(G * region)`` with ``G`` a Gaussian of std ``scale`` (the exact distance for a
+    straight edge through pixel-sized steps; corners count as nearer, as their blur tails are
+    darker). The region is continued beyond the array by replication."""
+    blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), scale_px, borderType=cv2.BORDER_REPLICATE)
+    return -scale_px * ndtri(np.clip(blurred, 1e-9, 1.0 - 1e-9))
+
+
+def _tail_subtracted_centre(coverage, uu, vv, labels, own_label, support, reach_px,
+                            bandwidth_px=0.3, min_refs=3.0):
+    """Centroid of a dot's coverage over ``support`` after subtracting the blur tails of the other
+    dark regions (a neighbour, the sheet's edge) that reach into it.
+
+    Each other region's darkness is a function of the signed distance ``t`` to it (exact for a
+    straight edge, nearly so for a neighbour): it is measured as a Gaussian-kernel average of
+    ``coverage`` against ``t`` over reference pixels within ``reach_px`` of that region and farther
+    than ``reach_px + 1`` from every other dark region (this dot included), and subtracted where
+    ``t <= reach_px``; pixels with ``t < _TAIL_ZERO_PX`` (on the other region's rim, where its
+    darkness changes fastest and this dot's tail is spent) are set to 0. Cutting the support at
+    the other region instead (the Voronoi split) keeps this dot's own tail on the far side only and
+    part of the region's tail in: 0.04 px on the paper's rig, where the sheet's edge is 2.2 px
+    beyond the outer dots (docs/detection.md). NaN when, for some pixel to be corrected, fewer than
+    ``min_refs`` reference pixels (kernel weight) show that region's tail alone (a dot in a corner
+    of the sheet, or hemmed in by neighbours).
+
+    Parameters
+    ----------
+    coverage : (h, w) float, coverage of the patch (other dark regions included).
+    uu, vv : (h, w) pixel coordinates.
+    labels : (h, w) int, connected dark regions (0 = none); ``own_label`` is this dot's.
+    support : (h, w) bool, the dot and its blur margin (not cut at other regions).
+    reach_px : float, distance within which another region's tail is subtracted, pixels.
+    bandwidth_px : float, kernel width in ``t``, pixels.
+
+    Returns
+    -------
+    (u, v) centroid in pixels, or (NaN, NaN).
+    """
+    c = np.where(support, coverage, 0.0)
+    all_ids = [k for k in np.unique(labels) if k != 0]
+    dist = {k: _smooth_distance_px(labels == k) for k in all_ids}
+    ids = [k for k in all_ids if k != own_label and dist[k][support].min() <= reach_px]
+    for k in ids:
+        nearest_other = np.min([dist[q] for q in all_ids if q != k], axis=0)
+        ref = (dist[k] <= reach_px) & (nearest_other > reach_px + 1.0)
+        fill = support & (dist[k] <= reach_px)
+        w = np.exp(-0.5 * ((dist[k][fill][:, None] - dist[k][ref][None, :]) / bandwidth_px) ** 2)
+        total = w.sum(axis=1)
+        if np.any(total < min_refs):
+            return np.nan, np.nan
+        tail = (w @ coverage[ref]) / total
+        c[fill] = np.where(dist[k][fill] < _TAIL_ZERO_PX, 0.0, np.clip(c[fill] - tail, 0.0, 1.0))
+    m = c.sum()
+    return float((c * uu).sum() / m), float((c * vv).sum() / m)
+
+
 def _refine(gray, u0, v0, a_est, area_range, min_contrast, blur_margin_px):
     """Segment and measure the dark blob at integer peak ``(u0, v0)``; ``(result, None)`` or
     ``(None, reason)``."""
@@ -227,7 +289,8 @@ def _refine(gray, u0, v0, a_est, area_range, min_contrast, blur_margin_px):
         lab_near = lab_near[lab_near > 0]
         if lab_near.size == 0:
             return None, "no dark blob at the peak"
-        comp = labels == np.bincount(lab_near).argmax()
+        own_label = np.bincount(lab_near).argmax()
+        comp = labels == own_label
         rows_hit, cols_hit = np.any(comp, axis=1), np.any(comp, axis=0)
         on_image_edge = ((y0 == 0 and rows_hit[0]) or (y1 == h and rows_hit[-1])
                          or (x0 == 0 and cols_hit[0]) or (x1 == w and cols_hit[-1]))
@@ -266,8 +329,15 @@ def _refine(gray, u0, v0, a_est, area_range, min_contrast, blur_margin_px):
     kappa = np.median(ratio[interior if interior.any() else comp])
     if kappa < min_contrast:
         return None, "low contrast"
-    coverage = np.where(support, np.clip(ratio / kappa, 0.0, 1.0), 0.0)
-    cu, cv, area, ellipse = _moments_ellipse(coverage, uu, vv)
+    coverage_all = np.clip(ratio / kappa, 0.0, 1.0)
+    coverage = np.where(support, coverage_all, 0.0)
+    _, _, area, ellipse = _moments_ellipse(coverage, uu, vv)
+    cu, cv = _tail_subtracted_centre(coverage_all, uu, vv, labels, own_label, dist_comp <= margin,
+                                     _TAIL_REACH_PX)
+    if np.isfinite(cu):
+        ellipse = (cu, cv, *ellipse[2:])
+    else:  # too few pixels show the other region's tail alone: the centroid over the cut support
+        cu, cv = ellipse[:2]
     if not (area_range[0] <= area <= area_range[1]):
         return None, "too small" if area < area_range[0] else "too large"
     fill = area / (np.pi * ellipse[2] * ellipse[3] + 1e-12)

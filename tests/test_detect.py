@@ -139,3 +139,29 @@ def test_bad_options_raise():
         detect_dots(img, near_uv=[[1.0, 1.0]], near_radius_px=0.0)
     with pytest.raises(ValueError, match=r"\(K, 2\)"):
         detect_dots(img, near_uv=[1.0, 1.0], near_radius_px=3.0)
+
+
+def test_dots_beside_the_sheet_edge_keep_their_centre():
+    """The paper's rig (szeliski93-calib, frame 0): the sheet's edge is 2.2 px beyond the outer rows'
+    dots (9.5 mm margin, foreshortened to 0.47), inside their blur tail. Centres against the
+    simulator's ellipse centres, per grid row (rows run along u here, so the row mean of the
+    v-error is the row-dependent part). The old Voronoi-cut centroid: outer rows -0.048 / +0.036 px,
+    a trend of 0.009 px per row, RMS 0.024 px; with the tails subtracted: -0.007 / -0.009 px,
+    0.0001 px per row, RMS 0.010 px (seed 7; seeds 8 and 9 within 0.001 px of these)."""
+    simulate = pytest.importorskip("turntable_sim.presets").simulate
+    # 16x16 supersampling: the preset's 4x4 adds its own 0.01-0.02 px row pattern (docs/detection.md)
+    sim = simulate("grid", "szeliski93-calib", frames=1, image_noise=0.5, seed=7, supersample=16,
+                   image_size=(320, 240))  # the grid spans 160 x 80 px: a smaller frame renders faster
+    truth = np.array(sim.truth["centroids_px"][0])
+    dots = detect_dots(sim.images[0], (2, 40))
+    nearest = np.argmin(np.linalg.norm(dots.centres_uv[None] - truth[:, None], axis=2), axis=1)
+    err = dots.centres_uv[nearest] - truth
+    assert np.max(np.linalg.norm(err, axis=1)) < 0.1  # every dot matched (a miss would be pixels off)
+    row_mean_v = err.reshape(7, 7, 2)[..., 1].mean(axis=1)
+    # outer rows within 0.02 px (measured 0.007 / 0.009; the old centroid 0.048 / 0.036)
+    assert np.all(np.abs(row_mean_v[[0, 6]]) < 0.02)
+    # no trend across the rows, which is what couples into the tilt: |slope| < 0.003 px per row
+    # (measured 0.0001; the old centroid 0.009)
+    assert abs(np.polyfit(np.arange(7), row_mean_v, 1)[0]) < 0.003
+    # overall RMS below 0.015 px (measured 0.010; old 0.024; the sensor-noise part is ~0.004)
+    assert np.sqrt(np.mean(np.sum(err ** 2, axis=1))) < 0.015
