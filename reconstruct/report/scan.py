@@ -156,7 +156,9 @@ def write_scan_report(out_dir, scan: dict, observations, segments=None, camera_c
         if cams is not None:
             views["cameras"] = tmp / "scan_cameras.png"
         scene = render_views(views, xyz, c, seg, truth_aligned, cams)
-        legend = ("reconstructed points (blue)" + (", segments (orange)" if seg is not None else "")
+        drawn = (["reconstructed points (blue)"] if len(xyz) else []) + (
+            ["segments (orange)"] if seg is not None else [])
+        legend = (", ".join(drawn or ["nothing reconstructed"])
                   + (f", true points after the best similarity alignment (grey; RMS distance "
                      f"{truth_rms:.4g} in the estimate's units)" if truth_aligned is not None else "")
                   + f", the turntable disk (radius {scene['disk_radius']:.4g}) and rotation axis")
