@@ -469,7 +469,11 @@ class TurntableModel(LeastSquaresProblem):
         x = self._pass(params, jacobians=False, whiten=False)[1]
         if self.projection == "p1":
             return x[:, 2] > 0
-        return 1.0 + params.globals_[self._gsl["eta"]][0] * x[:, 2] > 0
+        # P2: the depth is 1/eta + z = (1 + eta z) / eta; eta = 0 is orthographic (all in front)
+        eta = params.globals_[self._gsl["eta"]][0]
+        if eta == 0.0:
+            return np.ones(x.shape[0], bool)
+        return eta * (1.0 + eta * x[:, 2]) > 0
 
     # -- reporting conversions -----------------------------------------------------------------------
     def R_cam_table(self, params: Params) -> np.ndarray:

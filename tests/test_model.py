@@ -206,6 +206,16 @@ def test_in_front():
     assert not model.in_front(behind).any()
 
 
+def test_in_front_p2_follows_the_sign_of_the_depth():
+    # P2 depth is 1/eta + z: a negative eta puts the table origin behind the camera, so points
+    # near it (1 + eta z > 0) are behind, not in front; eta = 0 is orthographic.
+    model, params = scene("turntable", "p2", n_points=3, n_frames=2)
+    assert model.in_front(params).all()
+    eta = float(model.value(params, "eta"))
+    assert not model.in_front(model.with_value(params, "eta", -eta)).any()
+    assert model.in_front(model.with_value(params, "eta", 0.0)).all()
+
+
 @pytest.mark.parametrize("kwargs,match", [
     (dict(uv=np.zeros((3, 3))), r"uv must have shape \(N, 2\)"),
     (dict(uv=np.array([[0.0, np.nan]] * 3)), "uv must be finite"),
