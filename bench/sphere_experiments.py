@@ -37,8 +37,10 @@ STEPS = (1.0, 2.0, 4.0, 8.0)
 FRAMES = (5, 8, 16, 32)
 
 
-def run_case(mode, sigma, step, frames, seed, preset="szeliski93-sphere", metrics=("similarity",)):
-    """One reconstruction from the paper's flat start: ``(history, result json)``. A result that
+def run_case(mode, sigma, step, frames, seed, preset="szeliski93-sphere", metrics=("similarity",),
+             angle_start="flat"):
+    """One reconstruction, from the paper's flat start unless ``angle_start`` says otherwise
+    (``SfmOptions.angle_start``): ``(history, result json)``. A result that
     converged but is not usable (``ambiguous``, ``uncertain``, ...) is kept: its status is in the
     json and the table counts it."""
     sim = simulate("object", preset, tracks_only=True, noise=sigma, step_deg=step, frames=frames,
@@ -50,7 +52,7 @@ def run_case(mode, sigma, step, frames, seed, preset="szeliski93-sphere", metric
     tracks = Tracks(t[:, 0].astype(np.int64), t[:, 1].astype(np.int64), t[:, 2:4])
     res = reconstruct(tracks, camera, SfmOptions(mode=mode, reject_sigma=None, batch_max_frames=64,
                                                  max_iterations=100, truth_metrics=metrics,
-                                                 angle_start="flat", sigma_px=max(sigma, 0.05)),
+                                                 angle_start=angle_start, sigma_px=max(sigma, 0.05)),
                       truth_points=np.array(T["points"]))
     if res.model is None:
         raise RuntimeError(f"{mode} sigma {sigma} step {step} frames {frames} seed {seed}: {res.message}")
@@ -97,7 +99,8 @@ def sweep(args):
     cases = {}
     for i, key in enumerate(keys):
         mode, sigma, step, frames = key
-        runs = [run_case(mode, sigma, step, frames, seed) for seed in range(args.seeds)]
+        runs = [run_case(mode, sigma, step, frames, seed, angle_start=args.angle_start)
+                for seed in range(args.seeds)]
         cases[key] = runs
         print(f"[{i + 1}/{len(keys)}] {key}: err3d "
               f"{np.sqrt(np.mean([r[1]['err3d']['similarity'] ** 2 for r in runs])):.3g}", file=sys.stderr)
@@ -186,6 +189,8 @@ def main(argv=None):
     ap.add_argument("--figures", default="docs/images")
     ap.add_argument("--table", default=None, help="write the markdown table here")
     ap.add_argument("--json", default=None, help="write the summary numbers here")
+    ap.add_argument("--angle-start", choices=("flat", "auto", "pairs"), default="flat",
+                    help="the start of the motion (default flat: the paper's; SfmOptions.angle_start)")
     args = ap.parse_args(argv)
     cases = sweep(args)
     text = table(cases)
