@@ -574,6 +574,9 @@ INCREMENTAL_MIN_TOTAL_DEG = 60.0
 #: frame pairs sharing fewer tracks give no step estimate (the epipolar search fits one angle; eight
 #: correspondences keep a few wrong ones from deciding it)
 PAIRS_MIN_COMMON = 8
+#: the step of a pair is searched with at most this many of its shared tracks, evenly spread (one
+#: angle from hundreds of correspondences is plenty; the grid search costs 720 per track)
+PAIRS_MAX_POINTS = 200
 #: the epipolar error of one correspondence counts at most this many pixels (a truncated quadratic:
 #: gross track errors do not decide the angle)
 PAIRS_CAP_PX = 3.0
@@ -620,9 +623,10 @@ def pair_step_angles(data: _Data, camera: Camera) -> np.ndarray | None:
     """``(F,)`` turntable angles (radians, frame 0 at 0) chained from frame-pair steps, or None
     when fewer than half of the frames have a pair to go by.
 
-    Each frame is paired with the earlier of its two predecessors that shares more tracks (at
-    least ``PAIRS_MIN_COMMON``); the step is the minimum of :func:`epipolar_cost` over a 0.5 degree
-    grid on (-180, 180], refined to 0.01 degree. A frame without a pair repeats the previous step.
+    Each frame is paired with the one of its two predecessors that shares more tracks (at least
+    ``PAIRS_MIN_COMMON``; a tie: the nearer); the step is the minimum of :func:`epipolar_cost` of
+    at most ``PAIRS_MAX_POINTS`` of the shared tracks over a 0.5 degree grid on (-180, 180],
+    refined to 0.01 degree. A frame without a pair repeats the previous step.
     The camera (intrinsics, distortion, ``R_cam_table``, ``t_cam_table``) is taken as known.
     """
     import cv2
@@ -640,7 +644,8 @@ def pair_step_angles(data: _Data, camera: Camera) -> np.ndarray | None:
         common = [(np.sum((row[i] >= 0) & (row[j] >= 0)), i) for i in range(max(0, j - 2), j)]
         n, i = max(common)
         if n >= PAIRS_MIN_COMMON:
-            both = (row[i] >= 0) & (row[j] >= 0)
+            both = np.flatnonzero((row[i] >= 0) & (row[j] >= 0))
+            both = both[np.linspace(0, both.size - 1, min(both.size, PAIRS_MAX_POINTS)).astype(int)]
             xa, xb = x[row[i, both]], x[row[j, both]]
             cost = epipolar_cost(xa, xb, R_ct, t_ct, grid, camera.f_px)
             best = grid[int(np.argmin(cost))]
