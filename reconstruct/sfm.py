@@ -389,7 +389,9 @@ class SfmResult:
                "mode": self.options.mode, "refine_camera": self.options.refine_camera,
                "camera_source": self.camera.source, "iterations": int(self.iterations),
                "history": [{k: _plain(v) for k, v in h.items()} for h in self.history],
-               "stages": self.stages, "depth_reversals": int(self.depth_reversals),
+               "stages": [{k: ({a: _plain(b) for a, b in v.items()} if isinstance(v, dict) else _plain(v))
+                           for k, v in st.items()} for st in self.stages],
+               "depth_reversals": int(self.depth_reversals),
                "angle_start": self.angle_start}
         if self.model is None:
             return out

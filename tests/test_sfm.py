@@ -304,6 +304,9 @@ def test_free_motion_over_seven_degrees_is_ambiguous_in_depth_and_says_so():
         assert res.status == "ambiguous" and not res.usable, res.message
         assert "depth-reversed structure" in res.message
         assert res.model is not None and res.to_json()["usable"] is False   # kept for inspection
+        # the stages' depth verdicts go into scan.json as strict JSON (no NaN or inf)
+        import json
+        assert "chi2_gap" in json.loads(json.dumps(res.to_json(), allow_nan=False))["stages"][0]["reflection"]
 
 
 def test_usability_names_the_first_reason():
