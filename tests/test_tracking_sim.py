@@ -91,8 +91,8 @@ def test_truth_classifier_finds_the_rendered_blob_centres_fixed(small_cube):
     images, truth = small_cube
     tracks = truth_tracks(truth, "centroids_px")
     kinds = Counter(kind for kind, _ in load_bench_scan().classify_tracks(truth, tracks).values())
-    # measured 79 of 80 fixed; the other is a blob across a cube edge, whose rendered centroid
-    # leaves the surface point's projection
+    # measured 79 of 80 fixed; the other 'jumps' (its rendered centroid moves by more than 2 px
+    # against the surface point's projection from one frame to the next)
     assert kinds["fixed"] >= 0.95 * tracks.n_tracks
 
 
@@ -100,15 +100,15 @@ def test_false_track_filters_remove_truth_classified_bad_tracks(small_cube):
     images, truth = small_cube
     # Linking by the last velocity needs a radius above the 6.5 px step, so new tracks often
     # take a neighbour: measured 22 tracks that jump between features, 24 that slide off their point.
-    paper = track_classes(images, truth, max_disp_px=8.0, predict="velocity")
+    velocity = track_classes(images, truth, max_disp_px=8.0, predict="velocity")
     split = track_classes(images, truth, max_disp_px=8.0, predict="velocity", max_accel_px=2.0)
     flow = track_classes(images, truth, max_disp_px=2.0, predict="flow")
-    assert paper["jumps"] >= 10 and paper["slides"] >= 10
+    assert velocity["jumps"] >= 10 and velocity["slides"] >= 10
     # the jump split cuts switches into pieces that each follow one feature (measured 22 -> 2
     # jumping tracks and 138 -> 159 fixed ones)
-    assert split["jumps"] <= 0.25 * paper["jumps"]
-    assert split["fixed"] > paper["fixed"]
+    assert split["jumps"] <= 0.25 * velocity["jumps"]
+    assert split["fixed"] > velocity["fixed"]
     # Lucas-Kanade prediction links the right blob in the first place: measured no jumping or
     # sliding track and 176 fixed ones; the rest are tracks at the silhouette or on the table
     assert flow["jumps"] + flow["slides"] <= 2
-    assert flow["fixed"] >= 1.2 * paper["fixed"]
+    assert flow["fixed"] >= 1.2 * velocity["fixed"]
