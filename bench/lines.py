@@ -1,6 +1,7 @@
 """Line segments and projective structure: the paper's figures 12, 13a and 13b, and images to 3D.
 
-    .venv/bin/python bench/lines.py [tracks cube segments projective images upgrade]
+    .venv/bin/python bench/lines.py [tracks cube segments projective images upgrade convergence
+                                     free-init]
 
 writes docs/images/lines_*.png and prints the numbers (all parts without arguments).
 
@@ -14,6 +15,8 @@ writes docs/images/lines_*.png and prints the numbers (all parts without argumen
    final error.
 4. rendered cube sequence -> LSD -> matching -> 3D segments, against exact tracks at the same noise.
 5. cube lines: the right-angle and the known-calibration upgrades of the projective structure.
+6. figure 13b's claim over 8 seeds with one stopping rule, and where free Euclidean LM creeps.
+7. cube lines, free motion from the Quan-Kanade start.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, detect_sequence,  # noqa: E402
+from reconstruct.initialise import initial_params  # noqa: E402
+from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, detect_sequence,  # noqa: E402
                                label_with_truth, match_segments, point_to_line_3d,
                                reconstruct_segments, segment_problem_inputs,
                                segments_from_point_pairs)
@@ -269,6 +273,59 @@ def images_to_segments(noise_seeds=range(1, 6)):
     fig.savefig(OUT / "lines_images_to_3d.png", dpi=110)
 
 
+def convergence_counts(result) -> tuple:
+    """(solver iterations, accepted steps, iterations until the cost is within 1e-3 of its final
+    value, iterations until the 3D error is within 1.1x its final value, final 3D error) of one
+    solve whose history carries ``err3d_points``."""
+    h = result.history
+    cost = np.array([x["cost"] for x in h])
+    accepted = int(sum(bool(x.get("accepted", True)) for x in h[1:]))
+    to_cost = next(i for i, c in enumerate(cost) if c <= cost[-1] * (1 + 1e-3) + 1e-12)
+    e = [x["err3d_points"] for x in h]
+    return result.iterations, accepted, to_cost, iterations_to(e), e[-1]
+
+
+def convergence(noises=(0.0, 0.1, 0.5), seeds=range(1, 9), max_iterations=100):
+    """Figure 13b's claim over 8 seeds: projective (eq. 7), free-motion Euclidean and turntable
+    Euclidean on the sphere (96 points, 8 frames, 1 deg), each with the depth check (the turntable
+    without), the engine's one stopping rule for all (SolveOptions defaults: relative cost change
+    1e-6). Counted: solver iterations (rejected steps included), accepted steps, iterations to a
+    cost within 1e-3 of the final, iterations to 1.1x the final 3D error after projective
+    alignment. Then, for the longest free solve (sigma 0.5, seed 2), its 3D error after a similarity
+    and after a projective alignment along the iterations: where the cost creeps on."""
+    for noise in noises:
+        counts = {}
+        for seed in seeds:
+            tracks, truth = sphere(noise, seed)
+            inp = segment_problem_inputs(None, tracks, sigma_px=max(noise, 0.1))
+            lt = LineTruth(points=np.asarray(truth["points"]))
+            cam = camera_of(truth)
+            runs = {"projective": reconstruct_projective(inp, cam, max_iterations, truth=lt),
+                    "free": reconstruct_segments(inp, cam, LineSfmOptions(
+                        "free", max_iterations=max_iterations, truth_kind="projective"), truth=lt),
+                    "turntable": reconstruct_segments(inp, cam, LineSfmOptions(
+                        "turntable", max_iterations=max_iterations, depth_check=False,
+                        truth_kind="projective"), truth=lt)}
+            for name, r in runs.items():
+                counts.setdefault(name, []).append(convergence_counts(r))
+        for name, c in counts.items():
+            c = np.array(c)
+            print(f"convergence sphere 1 deg sigma {noise}: {name}: solver iterations "
+                  f"{c[:, 0].astype(int).tolist()}, accepted {c[:, 1].astype(int).tolist()}, to cost "
+                  f"1e-3 {c[:, 2].astype(int).tolist()}, to 1.1x 3D error {c[:, 3].astype(int).tolist()}, "
+                  f"final 3D error {np.round(c[:, 4], 2).tolist()}", flush=True)
+    tracks, truth = sphere(0.5, 2)
+    inp = segment_problem_inputs(None, tracks, sigma_px=0.5)
+    lt = LineTruth(points=np.asarray(truth["points"]))
+    for kind in ("similarity", "projective"):
+        r = reconstruct_segments(inp, camera_of(truth), LineSfmOptions(
+            "free", max_iterations=max_iterations, truth_kind=kind), truth=lt)
+        marks = [i for i in (5, 10, 20, 40, 60, 80) if i < len(r.history)] + [len(r.history) - 1]
+        print(f"convergence free sigma 0.5 seed 2: 3D error after {kind} alignment at iterations "
+              f"{marks}: {[round(r.history[i]['err3d_points'], 2) for i in marks]}; cost "
+              f"{[round(r.history[i]['cost'], 1) for i in marks]}", flush=True)
+
+
 #: the cube preset's edges by direction and the perpendicular pairs of directions (right angles)
 CUBE_GROUPS = [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11]]
 CUBE_RIGHT_ANGLES = [(0, 1), (1, 2), (0, 2)]
@@ -320,8 +377,29 @@ def upgrades(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4), refine_iterations=200):
                   f"{np.round(r[:, 3], 2).tolist()}", flush=True)
 
 
+def free_from_quan_kanade(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4)):
+    """Cube lines (8 frames, 4 deg, 10 % slide), free motion with the camera known, started from
+    the Quan-Kanade affine line factorisation (reconstruct.initialise) instead of the flat start;
+    3D error before and after the solve (endpoint-to-true-line RMS after the best similarity)."""
+    for noise in noises:
+        out = []
+        for seed in seeds:
+            segs, truth = cube(noise, 0.1, seed)
+            cam = camera_of(truth)
+            inp = segment_problem_inputs(segs, sigma_px=max(noise, 0.1))
+            init = initial_params("quan-kanade", segs, cam, build_model(inp, "rigid", "p2"))
+            if not init.usable:
+                out.append(init.status)
+                continue
+            r = reconstruct_segments(inp, cam, LineSfmOptions("free", max_iterations=200, depth_check=False),
+                                     truth=LineTruth.from_sim_truth(truth), start=init.params)
+            out.append(f"{r.history[0]['err3d_lines']:.2f}->{r.history[-1]['err3d_lines']:.2f} ({r.iterations} it)")
+        print(f"quan-kanade start, free, cube sigma {noise}: {out}", flush=True)
+
+
 PARTS = {"tracks": fig_tracks, "cube": fig_cube, "segments": fig_points_vs_segments,
-         "projective": fig_projective, "images": images_to_segments, "upgrade": upgrades}
+         "projective": fig_projective, "images": images_to_segments, "upgrade": upgrades,
+         "convergence": convergence, "free-init": free_from_quan_kanade}
 
 if __name__ == "__main__":
     OUT.mkdir(parents=True, exist_ok=True)
