@@ -62,6 +62,13 @@ def sphere(noise, seed=1, step_deg=1.0):
     return Tracks(t[:, 0].astype(int), t[:, 1].astype(int), t[:, 2:4]), sim.truth
 
 
+def sphere_problem(noise, seed):
+    """The sphere's tracks as problem inputs (sigma at least 0.1 px), their truth and camera."""
+    tracks, truth = sphere(noise, seed)
+    return (segment_problem_inputs(None, tracks, sigma_px=max(noise, 0.1)),
+            LineTruth(points=np.asarray(truth["points"])), camera_of(truth))
+
+
 def series(history, key):
     return [h["iteration"] for h in history], [h[key] for h in history]
 
@@ -168,10 +175,7 @@ def fig_projective(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4)):
     for ax, noise in zip(axes, noises):
         counts = {}
         for seed in seeds:
-            tracks, truth = sphere(noise, seed)
-            inp = segment_problem_inputs(None, tracks, sigma_px=max(noise, 0.1))
-            lt = LineTruth(points=np.asarray(truth["points"]))
-            cam = camera_of(truth)
+            inp, lt, cam = sphere_problem(noise, seed)
             runs = {}
             for check in (False, True):
                 tag = " + depth check" if check else ""
@@ -296,10 +300,7 @@ def convergence(noises=(0.0, 0.1, 0.5), seeds=range(1, 9), max_iterations=100):
     for noise in noises:
         counts = {}
         for seed in seeds:
-            tracks, truth = sphere(noise, seed)
-            inp = segment_problem_inputs(None, tracks, sigma_px=max(noise, 0.1))
-            lt = LineTruth(points=np.asarray(truth["points"]))
-            cam = camera_of(truth)
+            inp, lt, cam = sphere_problem(noise, seed)
             runs = {"projective": reconstruct_projective(inp, cam, max_iterations, truth=lt),
                     "free": reconstruct_segments(inp, cam, LineSfmOptions(
                         "free", max_iterations=max_iterations, truth_kind="projective"), truth=lt),
