@@ -4,6 +4,7 @@
     .venv/bin/python bench/calibration.py convergence  # figure 6a: f against iteration, P1 vs P2
     .venv/bin/python bench/calibration.py efficiency   # seeded noise draws vs the covariance (tracks and images)
     .venv/bin/python bench/calibration.py boofcv       # the real BoofCV dot photos, hand-held mode
+    .venv/bin/python bench/calibration.py centres      # per-dot systematic centre error on rendered frames
 
 Each prints Markdown tables on stdout (and a JSON line per measurement on stderr with ``--json``).
 Rigs: the paper's ``szeliski93-calib`` preset (7x7 grid, 19 mm pitch, 48 frames over 90 degrees,
@@ -343,6 +344,27 @@ def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int
     print(table(["rig", "data", "projection", "draws", "f px", "tilt °", "distance mm"], rows))
 
 
+def centres(draws: int, supersample: int) -> None:
+    """Per-dot systematic centre error: detections against the simulator's ellipse centres over
+    8 frames through 90 degrees, the mean over ``draws`` noise draws per dot, its RMS over dots."""
+    rows = []
+    for name, rig in RIGS.items():
+        errs = []
+        for s in range(draws):
+            sim, _ = render(rig, frames=8, seed=1000 + s, step_deg=90.0 / 8, supersample=supersample)
+            errs.append(observe_images(sim.images, TARGET).uv - truth_uv(sim.truth, "centroids_px"))
+        errs = np.array(errs)
+        mean = np.nanmean(errs, axis=0)
+        row_v = np.nanmean(mean[0].reshape(TARGET.rows, TARGET.cols, 2)[..., 1], axis=1)
+        rows.append([name, supersample, draws, fmt(np.sqrt(np.nanmean(np.sum(mean ** 2, -1))), 3),
+                     fmt(np.sqrt(np.nanmean(np.sum(np.nanvar(errs, axis=0), -1))), 3),
+                     " ".join(f"{x:+.3f}" for x in row_v)])
+        emit("centres", rig=name, supersample=supersample, draws=draws, mean_error=mean)
+    print("### Per-dot systematic centre error (8 frames over 90 degrees, noise 0.5 grey)\n")
+    print(table(["rig", "supersample", "draws", "RMS of per-dot mean px", "noise scatter px",
+                 "frame 0 row means of v error px (rows 0..6)"], rows))
+
+
 def boofcv() -> None:
     if not BOOFCV.is_dir():
         print(f"(BoofCV photos not found at {BOOFCV})")
@@ -390,12 +412,12 @@ def boofcv() -> None:
 def main(argv=None) -> int:
     global EMIT_JSON
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("section", choices=("accuracy", "convergence", "efficiency", "boofcv", "all"))
+    ap.add_argument("section", choices=("accuracy", "convergence", "efficiency", "boofcv", "centres", "all"))
     ap.add_argument("--draws", type=int, default=100, help="track draws per rig (efficiency)")
     ap.add_argument("--image-draws", type=int, default=50, help="rendered draws per rig (efficiency)")
     ap.add_argument("--image-frames", type=int, default=8, help="frames per rendered draw (efficiency)")
     ap.add_argument("--image-supersample", type=int, default=4,
-                    help="renderer samples per pixel along each axis (efficiency; the preset's is 4)")
+                    help="renderer samples per pixel along each axis (efficiency, centres; the preset's is 4)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per measurement on stderr")
     args = ap.parse_args(argv)
     EMIT_JSON = args.json
@@ -403,6 +425,8 @@ def main(argv=None) -> int:
     for s in sections:
         if s == "efficiency":
             efficiency(args.draws, args.image_draws, args.image_frames, args.image_supersample)
+        elif s == "centres":
+            centres(args.image_draws, args.image_supersample)
         else:
             globals()[s]()
         print()
