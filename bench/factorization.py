@@ -273,8 +273,7 @@ def max_shift_px(truth, K):
 
 
 def run_ow_direct(seed, trials):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from test_factor_oliensis_werman_direct import K_SPHERE, direct_errors, sphere_sequence
+    from turntable_sim.small_motion import K_SPHERE, textured_sphere_sequence
 
     print(f"\nOliensis-Werman from intensities (section 3.4): 8 ray-traced 160 x 120 images of a "
           f"textured sphere (depths 5-8, 0.8 x 0.6 rad field of view), {trials} sequences per "
@@ -289,12 +288,13 @@ def run_ow_direct(seed, trials):
     for t_max, rot_deg, noise, sm in cells:
         errs, shift, usable = [], [], 0
         for k in range(trials):
-            images, truth = sphere_sequence(seed + k, t_max=t_max, rot_deg=rot_deg, noise=noise)
+            images, truth = textured_sphere_sequence(seed + k, t_max=t_max, rot_deg=rot_deg, noise=noise)
             shift.append(max_shift_px(truth, K_SPHERE))
             res = owd.oliensis_werman_direct(images, K_SPHERE, smoothing_px=sm)
             usable += res.usable
             if res.usable:
-                errs.append(list(direct_errors(res, truth).values()))
+                errs.append(list(owd.errors_against_truth(res, truth["T"], truth["R"],
+                                                          truth["zeta"]).values()))
         med = np.median(errs, axis=0) if errs else [np.nan] * 3
         print(f"| +-{t_max} | ~{rot_deg} | {np.median(shift):.1f} | {noise} | {sm} | "
               f"{med[0]:.3g} | {med[1]:.3g} | {med[2]:.3g} | {usable}/{trials} |")

@@ -2,66 +2,14 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from reconstruct.factorization import oliensis_werman as ow
 from reconstruct.factorization import oliensis_werman_direct as owd
-
-K_SPHERE = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 59.5], [0.0, 0.0, 1.0]])
-
-
-def sphere_sequence(seed, n_images=8, t_max=0.06, rot_deg=0.5, noise=0.0, size=(120, 160),
-                    K=K_SPHERE, planar_centres=False):
-    """Images of a sphere (centre depth 12, radius 7: it fills the 0.8 x 0.6 rad field of view,
-    depths 5..~8) with a solid texture of 12 plane waves of wavelength 0.6..1.5 (15..60 px where
-    the surface faces the camera, less towards the rim), camera centres within +-t_max and
-    rotations of ~rot_deg. Exact: each pixel is the texture at its ray's hit (band-limited enough
-    to need no anti-aliasing); ``noise`` is Gaussian, intensity units (the texture spans ~0..1).
-
-    Returns images (n_images, h, w), the truth dict (T, R, and the inverse depth map of the
-    reference image, ``zeta`` (h, w)).
-    """
-    rng = np.random.default_rng(seed)
-    centre, radius = np.array([0.0, 0.0, 12.0]), 7.0
-    k_dirs = rng.normal(size=(12, 3))
-    k = k_dirs / np.linalg.norm(k_dirs, axis=1, keepdims=True) * (
-        2 * np.pi / rng.uniform(0.6, 1.5, 12))[:, None]
-    phase, amp = rng.uniform(0, 2 * np.pi, 12), rng.uniform(0.5, 1.0, 12) / 12
-    T = np.vstack([np.zeros(3), rng.uniform(-t_max, t_max, (n_images - 1, 3))])
-    if planar_centres:
-        T[:, 2] = 0.0
-    w = np.radians(rot_deg) * rng.normal(size=(n_images - 1, 3)) / np.sqrt(3)
-    R = np.vstack([np.eye(3)[None], Rotation.from_rotvec(w).as_matrix()])
-    v, u = np.mgrid[:size[0], :size[1]].astype(float)
-    rays = np.linalg.solve(K, np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3).T).T
-    images = []
-    for Ri, Ti in zip(R, T):
-        d = rays @ Ri  # R^T ray, in the reference frame
-        oc = Ti - centre
-        b = d @ oc
-        disc = b ** 2 - np.sum(d * d, 1) * (oc @ oc - radius ** 2)
-        if np.any(disc <= 0):
-            raise ValueError("a ray misses the sphere")
-        t = (-b - np.sqrt(disc)) / np.sum(d * d, 1)
-        X = Ti + t[:, None] * d
-        images.append((0.5 + np.cos(X @ k.T + phase) @ amp).reshape(size))
-        if len(images) == 1:
-            zeta = (1 / X[:, 2]).reshape(size)
-    images = np.array(images) + rng.normal(0, noise, (n_images,) + size)
-    return images, dict(T=T, R=R, zeta=zeta)
+from turntable_sim.small_motion import K_SPHERE, textured_sphere_sequence as sphere_sequence
 
 
 def direct_errors(res, truth):
-    """Fractional translation error, rotation error (degrees), fractional error of Z (median over
-    pixels), with the global scale fixed on the translations."""
-    T, Th = truth["T"][1:], res.c_cam_in_ref[1:]
-    s = np.sum(Th * T) / np.sum(Th * Th)
-    dR = np.einsum("fji,fjk->fik", res.R_cam_ref[1:], truth["R"][1:])
-    uv = res.pixels_uv.astype(int)
-    Z_true = 1 / truth["zeta"][uv[:, 1], uv[:, 0]]
-    return {"T": np.mean(np.linalg.norm(s * Th - T, axis=1) / np.linalg.norm(T, axis=1)),
-            "R_deg": np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec(), axis=1)).mean(),
-            "Z": np.median(np.abs(s / res.inverse_depth - Z_true) / Z_true)}
+    return owd.errors_against_truth(res, truth["T"], truth["R"], truth["zeta"])
 
 
 def test_intensity_flows_are_the_derivative_of_the_exact_shift():

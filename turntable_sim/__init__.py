@@ -9,5 +9,6 @@ progress bar). Modules:
 * ``render``: exact-geometry supersampled rendering.
 * ``tracks``: synthetic tracks (noise, dropouts, outliers) and CSV writing.
 * ``simulate``: one scene end to end; ``presets``: named setups and :func:`presets.simulate`.
+* ``small_motion``: small-motion free-camera sequences of a textured sphere (direct factorisation).
 * ``output``, ``cli``: the ``turntable-sim`` command; ``bench``: render-time benchmark.
 """

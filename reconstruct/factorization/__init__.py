@@ -3,7 +3,9 @@
 * :mod:`.tomasi_kanade` -- points, orthographic / weak-perspective cameras (Tomasi & Kanade 1992).
 * :mod:`.quan_kanade` -- lines, uncalibrated affine cameras (Quan & Kanade 1997).
 * :mod:`.oliensis_werman` -- points and lines, calibrated perspective cameras with small motion
-  (Oliensis & Werman 2000).
+  (Oliensis & Werman 2000), with the bas-relief recomputation of its section 3.6.
+* :mod:`.oliensis_werman_direct` -- the same from image intensities (section 3.4).
+* :mod:`.oliensis_werman_projective` -- uncalibrated cameras through plane homographies (section 4).
 
 Each method takes plain arrays and returns a result dataclass with a ``status``.
 

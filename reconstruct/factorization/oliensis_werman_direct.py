@@ -384,3 +384,29 @@ def oliensis_werman_direct(images, K, *, points_xy=None, intensity_weight=1.0, m
                         pixels_uv=level["uv"][keep], inverse_depth=zeta[keep],
                         points=homogeneous(q[0]) / zeta_pts[:, None], iterations=it,
                         singular_values=sig, noise_rms=noise, photometric_rms=photometric_rms)
+
+
+def errors_against_truth(result, T_true, R_true, zeta_true) -> dict:
+    """Errors of a direct result against a simulated truth, with the global scale fixed on the
+    translations.
+
+    Parameters
+    ----------
+    result : the :func:`oliensis_werman_direct` result.
+    T_true : (n_images, 3) true camera centres in the reference frame (image 0 at the origin).
+    R_true : (n_images, 3, 3) true rotations, reference to camera.
+    zeta_true : (h, w) true inverse depth map of the reference image.
+
+    Returns
+    -------
+    dict with ``T`` (mean fractional translation error), ``R_deg`` (mean rotation error, degrees)
+    and ``Z`` (median fractional depth error over the used pixels).
+    """
+    T, Th = np.asarray(T_true, float)[1:], result.c_cam_in_ref[1:]
+    s = np.sum(Th * T) / np.sum(Th * Th)
+    dR = np.einsum("fji,fjk->fik", result.R_cam_ref[1:], np.asarray(R_true, float)[1:])
+    uv = result.pixels_uv.astype(int)
+    Z_true = 1 / np.asarray(zeta_true, float)[uv[:, 1], uv[:, 0]]
+    return {"T": float(np.mean(np.linalg.norm(s * Th - T, axis=1) / np.linalg.norm(T, axis=1))),
+            "R_deg": float(np.degrees(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec(), axis=1)).mean()),
+            "Z": float(np.median(np.abs(s / result.inverse_depth - Z_true) / Z_true))}
