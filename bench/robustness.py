@@ -462,24 +462,35 @@ def calibration_outlier_table(groups) -> str:
 
 
 def outlier_figure(data, path: Path) -> None:
+    """One panel per workflow: colour = kind of outlier, line style = defence."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     groups = outlier_groups(data)
-    fig, ax = plt.subplots(figsize=(11.0, 5.0))
-    colours = plt.get_cmap("tab20" if len(groups) > 10 else "tab10").colors
-    for k, ((workflow, kind, reject, loss), rows) in enumerate(groups.items()):
-        fr = [100 * f for f in rows]
-        ax.plot(fr, [v[3] for v in rows.values()], marker="o", ls="-" if reject else ":",
-                color=colours[k % len(colours)],
-                label=f"{workflow}, {kind}, {'3σ rejection' if reject else 'no rejection'}"
-                      + ("" if loss == "none" else f", {loss} loss"))
-    ax.axhline(1.2, color="grey", lw=1, ls="--")
-    ax.set_yscale("log")
-    ax.set_xlabel("gross outliers, % of observations")
-    ax.set_ylabel("error / error of the clean case")
-    ax.set_title("Outliers: error against the clean case (RMS over seeds; dashed 1.2x)", fontsize=10)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    workflows = list(dict.fromkeys(w for w, *_ in groups))
+    kinds = list(dict.fromkeys(k for _, k, *_ in groups))
+    styles = {(True, "none"): "-", (False, "none"): ":", (False, "cauchy"): "-.", (True, "cauchy"): "--"}
+    names = {(True, "none"): "3σ rejection", (False, "none"): "no rejection",
+             (False, "cauchy"): "Cauchy loss", (True, "cauchy"): "3σ + Cauchy"}
+    colours = plt.get_cmap("tab10").colors
+    fig, axes = plt.subplots(1, len(workflows), figsize=(5.5 * len(workflows), 4.6), squeeze=False,
+                             sharey=True)
+    for ax, workflow in zip(axes[0], workflows):
+        for (w, kind, reject, loss), rows in groups.items():
+            if w != workflow:
+                continue
+            ax.plot([100 * f for f in rows], [v[3] for v in rows.values()], marker="o", ms=3,
+                    ls=styles.get((reject, loss), "-"), color=colours[kinds.index(kind) % 10])
+        ax.axhline(1.2, color="grey", lw=1, ls="--")
+        ax.set_yscale("log")
+        ax.set_xlabel("gross outliers, % of observations")
+        ax.set_title(workflow, fontsize=10)
+    axes[0][0].set_ylabel("error / error of the clean case (RMS over seeds)")
+    handles = [Line2D([], [], color=colours[i % 10], marker="o", ms=3, label=k) for i, k in enumerate(kinds)]
+    handles += [Line2D([], [], color="k", ls=st, label=names[key]) for key, st in styles.items()]
+    axes[0][-1].legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.suptitle("Outliers: error against the clean case (grey dashed: 1.2x)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90, bbox_inches="tight")
 
