@@ -26,7 +26,7 @@ import numpy as np
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate, observe_images
 from calib.io import list_images, read_images
 from calib.target import DotGrid
-from reconstruct.rotations import quat_from_matrix, rotation_angle_deg, rz
+from reconstruct.rotations import quat_from_matrix, rz, tilt_deg_of_quat
 from turntable_sim.presets import simulate
 
 TARGET = DotGrid(7, 7, 19.0, 9.5)
@@ -178,7 +178,7 @@ def opencv_errors(cv, truth) -> dict:
     angles = np.degrees(theta) + truth["angles_deg"][j0]
     true = np.array(truth["angles_deg"])[cv["frames"]]
     return {"f_pct": 100 * (cv["K"][0, 0] / truth["K"][0][0] - 1),
-            "tilt_deg": float(rotation_angle_deg(quat_from_matrix(R_ct))) - truth["tilt_deg"],
+            "tilt_deg": float(tilt_deg_of_quat(quat_from_matrix(R_ct))) - truth["tilt_deg"],
             "distance_pct": 100 * (np.linalg.norm(cv["tvecs"][0]) / truth["distance"] - 1),
             "angles_rms_deg": float(np.sqrt(np.mean((angles - true) ** 2)))}
 

@@ -56,7 +56,7 @@ from calib.target import DotGrid  # noqa: E402
 from reconstruct.align import align_similarity  # noqa: E402
 from reconstruct.model import dense_jacobian  # noqa: E402
 from reconstruct.problem import Params  # noqa: E402
-from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, rotation_angle_deg, rz  # noqa: E402
+from reconstruct.rotations import quat_from_rotvec  # noqa: E402
 from reconstruct.sfm import Camera, SfmOptions, ambiguous, reconstruct  # noqa: E402
 from reconstruct.tracks import Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
@@ -259,26 +259,13 @@ def run_calibration(scene: dict, seed: int, swaps: float = 0.0, spurious: float 
     js = res.to_json()
     f_true, d_true = T["K"][0][0], T["distance"]
     errors = {"f_px": js["f_px"] - f_true,
-              "tilt_deg": js["tilt_deg"] - tilt_in_gauge_deg(T["R_cam_table"], js["R_cam_table"]),
+              "tilt_deg": js["tilt_deg"] - T["tilt_deg"],
               "distance": js["distance"] - d_true}
     floors = {"f_px": FLOOR_REL * f_true, "tilt_deg": FLOOR_TILT_DEG, "distance": FLOOR_REL * d_true}
     sig = {k: float(js["sigma"][k]) for k in errors}
     out.update(errors=errors, sigma=sig, floors=floors, rms_px=js["rms_px"], rejected=int(js["rejected"]),
                z={k: abs(errors[k]) / max(sig[k], 1e-300) for k in errors})
     return out
-
-
-def tilt_in_gauge_deg(R_cam_table_true, R_cam_table_est) -> float:
-    """The true ``tilt_deg`` in the estimate's angle gauge.
-
-    ``tilt_deg`` is the rotation angle of ``R_cam_table``, whose table axes turn with the angle
-    origin: the calibration puts ``theta = 0`` at its first used frame and the grid's ``x`` where
-    the labelling put it, the simulator at frame 0 and its own ``x``. The truth ``R Rz(phi)`` with
-    the ``phi`` nearest the estimate (both ``(3, 3)``) is the same camera in the estimate's gauge."""
-    R_true, R_est = np.asarray(R_cam_table_true, float), np.asarray(R_cam_table_est, float)
-    M = R_true.T @ R_est
-    phi = np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
-    return float(rotation_angle_deg(quat_from_matrix(R_true @ rz(phi))))
 
 
 def classify(scene: dict, out: dict) -> str:

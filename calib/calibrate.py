@@ -45,7 +45,7 @@ from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.loss import LOSSES
 from reconstruct.model import TurntableModel, recommended_masks
 from reconstruct.problem import Params, block_slices
-from reconstruct.rotations import quat_from_matrix, quat_plus_jacobian, rotation_angle_deg, rz
+from reconstruct.rotations import quat_from_matrix, rz, tilt_deg_gradient, tilt_deg_of_quat
 
 #: command-line projection names -> the model's (P2 = "scaled": s, eta; P1 = "pinhole": f, t_z)
 PROJECTIONS = {"scaled": "p2", "pinhole": "p1"}
@@ -467,17 +467,6 @@ def solve_pass(model: TurntableModel, params: Params, options: CalibrationOption
 
 # -- standard deviations of derived quantities -----------------------------------------------------------
 
-def tilt_deg_gradient(q) -> np.ndarray:
-    """Derivative of ``tilt_deg = 2 acos(|w|)`` (degrees) with respect to the Ceres quaternion
-    tangent step at ``q``, ``(3,)``; NaN at the identity rotation, where the angle has a kink."""
-    q = np.asarray(q, float) / np.linalg.norm(q)
-    w = q[0]
-    if abs(w) >= 1.0 - 1e-15:
-        return np.full(3, np.nan)
-    d_angle_dw = -2.0 * np.sign(w) / np.sqrt(1.0 - w * w)
-    return np.degrees(d_angle_dw * quat_plus_jacobian(q)[0])
-
-
 class _Gradient:
     """Sparse gradients over the covariance rows, ``{(group, block, item, component): value}``."""
 
@@ -672,7 +661,7 @@ class CalibrationResult:
             "cx": float(K[0, 2]), "cy": float(K[1, 2]), "dist": m.dist_coeffs(p).tolist() + [0.0],
             "R_cam_table": R_ct.tolist(), "q_cam_table": quat_from_matrix(R_ct).tolist(),
             "t": t_ct.tolist(), "c": np.asarray(c).tolist(),
-            "tilt_deg": float(rotation_angle_deg(quat_from_matrix(R_ct))),
+            "tilt_deg": float(tilt_deg_of_quat(quat_from_matrix(R_ct))),
             "distance": float(np.linalg.norm(t_ct)), "angles_deg": angles,
             "rvecs": rvecs, "tvecs": tvecs,
             "rms_px": float(np.sqrt(np.mean(residual[used] ** 2))),

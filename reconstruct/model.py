@@ -22,7 +22,7 @@ import numpy as np
 from .problem import QUATERNION, Block, Evaluation, LeastSquaresProblem, Params, block_slices
 from .projection import project_p1, project_p1_jacobian, project_p2, project_p2_jacobian
 from .rotations import (quat_plus, quat_plus_jacobian, quat_to_matrix, quat_to_matrix_jacobian,
-                        rotate_jacobian_quat, rotation_angle_deg, rz)
+                        rotate_jacobian_quat, rz, tilt_deg_of_quat)
 
 MOTIONS = ("turntable", "rigid", "projective")
 PROJECTIONS = ("p1", "p2")
@@ -509,9 +509,9 @@ class TurntableModel(LeastSquaresProblem):
         return np.array([*params.globals_[self._gsl["k"]], 0.0, 0.0])
 
     def tilt_deg(self, params: Params) -> float:
-        """Rotation angle of ``R_cam_table`` in degrees (docs/conventions.md: 90 looking
-        horizontally, 180 straight down)."""
-        return float(rotation_angle_deg(params.globals_[self._gsl["q_cam_table"]]))
+        """Angle between the optical axis and the table axis, degrees (docs/conventions.md: 90
+        looking horizontally, 180 straight down)."""
+        return float(tilt_deg_of_quat(params.globals_[self._gsl["q_cam_table"]]))
 
     def distance(self, params: Params) -> float:
         """``|t_cam_table|``, in the length unit of the points."""

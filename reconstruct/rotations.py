@@ -210,6 +210,34 @@ def rotation_angle_deg(q) -> np.ndarray:
     return np.degrees(2 * np.arccos(np.clip(np.abs(q[..., 0]), 0.0, 1.0)))
 
 
+def tilt_deg_of_quat(q) -> np.ndarray:
+    """Angle between the camera's optical axis and the table axis, degrees, in ``[0, 180]``.
+
+    For ``R = R(q)`` (table to camera) the table axis in the camera frame is ``R e_z``, so the tilt is
+    ``acos(R_22) = acos(1 - 2 (x^2 + y^2))`` for a unit ``q = (w, x, y, z)``. It does not change with a
+    turn of the table frame about its axis (``R Rz(phi)``), which is a gauge of the turntable model,
+    and it equals the rotation angle of ``R`` when the rotation axis lies in the table plane (the
+    simulator's ``Rx(tilt)``, and the paper's Table 1 quaternion). ``(..., 4) -> (...)``.
+    """
+    q = quat_normalize(q)
+    s = np.clip(np.hypot(q[..., 1], q[..., 2]), 0.0, 1.0)
+    return np.degrees(2.0 * np.arcsin(s))
+
+
+def tilt_deg_gradient(q) -> np.ndarray:
+    """Derivative of :func:`tilt_deg_of_quat` with respect to the Ceres quaternion tangent step at ``q``,
+    ``(3,)`` degrees per unit step; NaN at tilt 0 or 180 (camera axis along the table axis), where
+    the angle has a kink."""
+    q = quat_normalize(np.asarray(q, float))
+    x, y = q[1], q[2]
+    s = np.hypot(x, y)
+    if s <= 1e-12 or s >= 1.0 - 1e-12:
+        return np.full(3, np.nan)
+    # tilt = 2 asin(s), s = |(x, y)|: d tilt / d(x, y) = 2 (x, y) / (s sqrt(1 - s^2))
+    d_dq = np.array([0.0, x, y, 0.0]) * (2.0 / (s * np.sqrt(1.0 - s * s)))
+    return np.degrees(d_dq @ quat_plus_jacobian(q))
+
+
 # -- the Ceres QuaternionManifold --------------------------------------------------------------------
 
 def quat_plus(q, delta) -> np.ndarray:

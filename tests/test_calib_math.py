@@ -9,7 +9,7 @@ from calib.calibrate import (CalibrationOptions, GridObservations, calibrate, de
                              turntable_from_poses)
 from calib.target import DotGrid
 from reconstruct.model import dense_jacobian, plus_active
-from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_plus, rotation_angle_deg, rz
+from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_plus, quat_to_matrix, rz, tilt_deg_of_quat
 from turntable_sim.presets import simulate
 from turntable_sim.rig import make_rig, rot_x
 
@@ -60,13 +60,23 @@ def test_turntable_from_exact_poses():
     np.testing.assert_allclose(t, rig.t_cam_table, atol=1e-9)
 
 
-@pytest.mark.parametrize("rotvec", [(2.0, 0.1, -0.2), (0.3, -0.2, 0.1), (-2.9, 0.5, 0.3)])
+@pytest.mark.parametrize("rotvec", [(2.0, 0.1, -0.2), (0.3, -0.2, 0.1), (-2.9, 0.5, 0.3), (1.5, 0.2, 1.1)])
 def test_tilt_gradient_central_difference(rotvec):
     q = quat_from_rotvec(np.array(rotvec))
     h = 1e-6  # central differences: error ~h^2 * third derivative, far below the 1e-6 tolerance
-    numeric = [(rotation_angle_deg(quat_plus(q, h * e)) - rotation_angle_deg(quat_plus(q, -h * e))) / (2 * h)
+    numeric = [(tilt_deg_of_quat(quat_plus(q, h * e)) - tilt_deg_of_quat(quat_plus(q, -h * e))) / (2 * h)
                for e in np.eye(3)]
     np.testing.assert_allclose(tilt_deg_gradient(q), numeric, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("rotvec", [(2.0, 0.1, -0.2), (1.5, 0.2, 1.1)])
+def test_tilt_is_the_angle_between_the_axes_and_ignores_the_table_gauge(rotvec):
+    q = quat_from_rotvec(np.array(rotvec))
+    R = quat_to_matrix(q)
+    # 1e-9 degrees: two closed forms of one angle, rounding only
+    assert tilt_deg_of_quat(q) == pytest.approx(np.degrees(np.arccos(R[2, 2])), abs=1e-9)
+    for phi in (0.3, 2.0, -1.2):   # the turntable gauge: R Rz(phi) with angles shifted by -phi
+        assert tilt_deg_of_quat(quat_from_matrix(R @ rz(phi))) == pytest.approx(tilt_deg_of_quat(q), abs=1e-9)
 
 
 def _noisy_observations(seed, frames=6, noise_px=0.1, **rig):
@@ -91,7 +101,7 @@ def test_derived_sigmas_match_dense_delta_method(projection, motion):
         def frame0(params):
             R, t = m.cam_from_object(params)
             return R[0], t[0]
-        funcs = {"f_px": m.f_px, "tilt_deg": lambda q: rotation_angle_deg(quat_from_matrix(frame0(q)[0])),
+        funcs = {"f_px": m.f_px, "tilt_deg": lambda q: tilt_deg_of_quat(quat_from_matrix(frame0(q)[0])),
                  "distance": lambda q: np.linalg.norm(frame0(q)[1])}
     if motion == "free":
         funcs["cx"] = lambda q: m.K(q)[0, 2]

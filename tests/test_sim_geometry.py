@@ -59,7 +59,8 @@ def test_tilt_and_distance_follow_the_paper_table1_meaning():
     assert abs(rig.distance - 1508.76) < 1e-9
     w = quat_from_matrix(rig.R_cam_table)[0]
     assert abs(w - np.cos(np.radians(117.9) / 2)) < 1e-12
-    # The paper's estimated quaternion [0.536, (0.844, -0.022, 0)] has tilt 2 acos(0.536) ~ 115.2 deg.
+    # The paper's estimated quaternion [0.536, (0.844, -0.022, 0)] has its axis in the table plane, so
+    # the angle between the axes equals its rotation angle 2 acos(0.536) ~ 115.2 deg.
     R_paper = Rotation.from_quat(np.array([0.844, -0.022, 0.0, 0.536]) / np.linalg.norm([0.536, 0.844, -0.022])).as_matrix()
     assert abs(tilt_deg_of(R_paper) - 115.2) < 0.1   # Table 1 prints 115.2 deg, rounded to 0.1
 

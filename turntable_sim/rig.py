@@ -71,9 +71,12 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 
 def tilt_deg_of(R: np.ndarray) -> float:
-    """Rotation angle of ``R`` in degrees, ``2 acos(|w|)`` (the paper's Table 1 tilt)."""
-    w = quat_from_matrix(R)[0]
-    return float(np.degrees(2.0 * np.arccos(np.clip(abs(w), 0.0, 1.0))))
+    """Angle between the optical axis and the table axis, ``acos(R[2, 2])`` in degrees.
+
+    Unchanged by a turn of the table frame about its axis (``R Rz(phi)``); for ``R = Rx(tilt)`` and
+    for the paper's Table 1 quaternion (axis in the table plane) it equals the rotation angle of ``R``.
+    """
+    return float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0))))
 
 
 @dataclass
