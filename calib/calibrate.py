@@ -37,9 +37,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.detect import apply_homography, detect_dots, perspective_bias_px
-from calib.grid import (REJECTED, GridLabels, GridTracker, associate, fit_homography, label_grid,
-                        local_spacing_px, off_homography, without_a_foreign_first_frame)
+from calib.detect import apply_homography, perspective_bias_px
+from calib.grid import REJECTED, GridLabels, fit_homography, local_spacing_px, off_homography, track_images
 from calib.target import DotGrid
 from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.loss import LOSSES
@@ -216,7 +215,8 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
 
     Each image is searched near the dots predicted from the last good frames (the paper's tracking
     neighbourhood, :class:`calib.grid.GridTracker`), and whole when that fails; a labelling that does
-    not fit one homography is refused. With ``motion="turntable"`` a frame that is no turntable
+    not fit one homography (:func:`plausible`) is refused (:func:`calib.grid.track_images` with
+    ``plausible``). With ``motion="turntable"`` a frame that is no turntable
     turn of the last good one (a frame of another sequence) is rejected, its status saying why;
     if that rejects most of the sequence, the first frame is the odd one and the sequence is tracked
     again without it (:func:`calib.grid.without_a_foreign_first_frame`).
@@ -246,44 +246,12 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
     if motion not in (None, *MOTIONS):
         raise ValueError(f"motion must be None or one of {tuple(MOTIONS)}, got {motion!r}")
 
-    def track(skip):
-        tracker = GridTracker(target, turntable=motion == "turntable")
-        all_labels, all_dots = [], []
-        iterator = enumerate(images) if progress is None else progress(list(enumerate(images)))
-        for j, image in iterator:
-            if j in skip:
-                all_labels.append(GridLabels(np.full((target.n_dots, 2), np.nan),
-                                             np.full(target.n_dots, -1), "not found: skipped"))
-                all_dots.append(None)
-                continue
-            labels, dots = _label_image(image, j, tracker, target, radius_range_px)
-            all_labels.append(tracker.accept(j, labels))
-            all_dots.append(dots)
-        return all_labels, all_dots
-
-    all_labels, all_dots = without_a_foreign_first_frame(track, motion == "turntable")
+    all_labels, all_dots = track_images(images, target, radius_range_px=radius_range_px,
+                                        plausible=lambda labels: plausible(labels, target),
+                                        progress=progress, turntable=motion == "turntable")
     uv = np.array([lab.uv if lab.found else np.full((target.n_dots, 2), np.nan) for lab in all_labels])
     return GridObservations(target, (size[1], size[0]), uv, [lab.status for lab in all_labels],
                             image_paths, all_labels, all_dots)
-
-
-def _label_image(image, j: int, tracker: GridTracker, target: DotGrid, radius_range_px):
-    """``(GridLabels, Dots)`` of image ``j``: near the tracker's prediction, else searched whole;
-    a labelling that fits no homography is refused."""
-    prediction = tracker.predict(j)
-    if prediction is not None:
-        dots = detect_dots(image, radius_range_px, near_uv=prediction[0],
-                           near_radius_px=float(np.max(prediction[1])))
-        labels = associate(dots.centres_uv, *prediction, target, min_fraction=tracker.min_fraction)
-        if plausible(labels, target):
-            return labels, dots
-    dots = detect_dots(image, radius_range_px)
-    labels = label_grid(dots.centres_uv, target, areas_px=dots.areas_px,
-                        reference_uv=None if prediction is None else prediction[0])
-    if labels.found and not plausible(labels, target):
-        labels = GridLabels(np.full((target.n_dots, 2), np.nan), np.full(target.n_dots, -1),
-                            f"not found: labelling fits no homography ({labels.rms_px:.2g} px)")
-    return labels, dots
 
 
 # -- initialisation -------------------------------------------------------------------------------------

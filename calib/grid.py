@@ -548,10 +548,11 @@ class GridTracker:
         uv = np.where(np.isfinite(last.uv), last.uv + shift, moved)
         return uv, self.gate * local_spacing_px(H_pred, self.target)
 
-    def label(self, frame_number: int, centres_uv, areas_px=None) -> GridLabels:
-        """Label one frame's detections: tracked if possible, else labelled afresh."""
+    def label(self, frame_number: int, centres_uv, areas_px=None, *, track=True) -> GridLabels:
+        """Label one frame's detections: tracked if possible (``track=True``), else labelled afresh
+        (with the prediction as reference)."""
         prediction = self.predict(frame_number)
-        if prediction is not None:
+        if track and prediction is not None:
             tracked = associate(centres_uv, *prediction, self.target,
                                 min_fraction=self.min_fraction)
             if tracked.found:
@@ -650,45 +651,76 @@ def without_a_foreign_first_frame(track, turntable: bool):
 
 
 def track_images(images, target: DotGrid, *, radius_range_px=(3.0, 40.0), detect_kwargs=None,
-                 **tracker_kwargs):
+                 plausible=None, progress=None, **tracker_kwargs):
     """Detect and label the grid in a sequence of images.
 
     The first image (and any image after a failure to track) is searched whole; later images only
-    within the tracking neighbourhood of the predicted dots, and searched whole if that fails.
-    A ``None`` image (a missing frame, as the simulator writes them) is reported as
-    ``"not found: no image"`` and skipped.
+    within the tracking neighbourhood of the predicted dots, and searched whole if that fails
+    (:func:`label_image`). A ``None`` image (a missing frame, as the simulator writes them) is
+    reported as ``"not found: no image"`` and skipped. With ``turntable=True`` a sequence whose
+    first labelled frame is the odd one is tracked again without it
+    (:func:`without_a_foreign_first_frame`).
+
+    Parameters
+    ----------
+    plausible : optional callable(GridLabels) -> bool
+        A check of a found labelling (see :func:`label_image`).
+    progress : optional wrapper of each pass's ``[(frame number, image)]`` list (e.g. tqdm).
+    tracker_kwargs : :class:`GridTracker`'s options.
 
     Returns
     -------
     (list of GridLabels, list of Dots or None), one each per image; labels index into those
     detections.
     """
-    detect_kwargs = dict(detect_kwargs or {})
-
     def track(skip):
         tracker = GridTracker(target, **tracker_kwargs)
         labels_out, dots_out = [], []
-        for j, image in enumerate(images):
+        for j, image in (enumerate(images) if progress is None else progress(list(enumerate(images)))):
             if image is None or j in skip:
                 labels_out.append(_not_found(target, "no image" if image is None else "skipped"))
                 dots_out.append(None)
                 continue
-            prediction = tracker.predict(j)
-            labels = None
-            if prediction is not None:
-                near = detect_dots(image, radius_range_px, near_uv=prediction[0],
-                                   near_radius_px=float(np.max(prediction[1])), **detect_kwargs)
-                labels = associate(near.centres_uv, *prediction, target,
-                                   min_fraction=tracker.min_fraction)
-                dots = near
-            if labels is None or not labels.found:
-                dots = detect_dots(image, radius_range_px, **detect_kwargs)
-                labels = tracker.label(j, dots.centres_uv, dots.areas_px)
+            labels, dots = label_image(image, j, tracker, radius_range_px, detect_kwargs=detect_kwargs,
+                                       plausible=plausible)
             labels_out.append(tracker.accept(j, labels))
             dots_out.append(dots)
         return labels_out, dots_out
 
     return without_a_foreign_first_frame(track, tracker_kwargs.get("turntable", False))
+
+
+def label_image(image, frame_number: int, tracker: GridTracker, radius_range_px, *,
+                detect_kwargs=None, plausible=None):
+    """``(GridLabels, Dots)`` of one image, not yet :meth:`~GridTracker.accept`-ed: its dots near
+    the tracker's prediction tracked (:func:`associate`), else the whole image searched and
+    labelled (:meth:`GridTracker.label`).
+
+    Parameters
+    ----------
+    radius_range_px : (lo, hi) dot radii to look for, pixels.
+    detect_kwargs : optional dict of further :func:`calib.detect.detect_dots` options.
+    plausible : optional callable(GridLabels) -> bool
+        A check of a found labelling (e.g. :func:`calib.calibrate.plausible`: its homography fits
+        its dots). With it, the tracked labelling must also pass it, the whole image is labelled
+        afresh (not tracked first), and a found labelling that fails it is refused as ``"not found:
+        labelling fits no homography (<rms> px)"``.
+    """
+    detect_kwargs = dict(detect_kwargs or {})
+    keep = (lambda labels: labels.found) if plausible is None else plausible
+    prediction = tracker.predict(frame_number)
+    if prediction is not None:
+        dots = detect_dots(image, radius_range_px, near_uv=prediction[0],
+                           near_radius_px=float(np.max(prediction[1])), **detect_kwargs)
+        labels = associate(dots.centres_uv, *prediction, tracker.target,
+                           min_fraction=tracker.min_fraction)
+        if keep(labels):
+            return labels, dots
+    dots = detect_dots(image, radius_range_px, **detect_kwargs)
+    labels = tracker.label(frame_number, dots.centres_uv, dots.areas_px, track=plausible is None)
+    if plausible is not None and labels.found and not plausible(labels):
+        labels = _not_found(tracker.target, f"labelling fits no homography ({labels.rms_px:.2g} px)")
+    return labels, dots
 
 
 def draw_labels(image, labels: GridLabels, target: DotGrid, dots: Dots | None = None) -> np.ndarray:
