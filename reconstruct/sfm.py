@@ -27,6 +27,9 @@
   dropped after each stage (:func:`bad_tracks`); the engine's per-observation 3-sigma rejection in
   the last stage; optionally the engine's Huber or Cauchy loss (``SfmOptions.loss``); the
   per-iteration history with the 3D error against the truth when given.
+* **Uncertainty**: the covariance of the final solve at the noise the residuals show gives the
+  points' median standard deviation (``point_sigma``, the ``uncertain`` status) and a standard
+  deviation of every reported angle and global (``sigma``, :func:`scan_sigmas`).
 * **Camera estimated** (``refine_camera``): a negative focal length is mapped to its exact
   mirror twin (:func:`camera_in_front`) and the solution is turned about the axis to the
   ``R_cam_table = Rx(tilt)`` convention (:func:`turn_to_convention`).
@@ -44,13 +47,14 @@ import numpy as np
 from tqdm import tqdm
 
 from reconstruct.align import align_affine, align_projective, align_similarity
-from reconstruct.engine import SolveOptions, solve
+from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.api import robust_sigma
 from reconstruct.engine.loss import LOSSES, correction
 from reconstruct.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
 from reconstruct.problem import Params
 from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, rz
 from reconstruct.tracks import Tracks
+from reconstruct.uncertainty import Gradient, angle_about_axis_gradient_deg, derived_sigmas
 
 MODES = ("turntable", "free")
 #: Huber and Cauchy scales (standard deviations) of 95 % asymptotic efficiency under Gaussian noise
@@ -297,6 +301,8 @@ class SfmResult:
     point_sigma : float, median over the points of ``sqrt(trace C_i)``, ``C_i`` a point's marginal
         covariance at the solution at the noise the residuals show, in scene units
         (:func:`point_sigma_median`); NaN when not computed.
+    sigma : dict or None, standard deviations of the reported quantities at the same noise
+        (:func:`scan_sigmas`); None without a covariance (``message`` says why).
     size : float, RMS distance of the points from their centroid, scene units.
     tracks, camera, options, truth_points : the inputs.
     """
@@ -321,6 +327,7 @@ class SfmResult:
     angle_start: str = "flat"
     point_sigma: float = float("nan")
     size: float = float("nan")
+    sigma: dict | None = None
 
     @property
     def usable(self) -> bool:
@@ -351,10 +358,7 @@ class SfmResult:
         if self.model.motion == "turntable":
             return np.degrees(self.params.frames[:, 0])
         rotvec = _rotvecs(self.model.value(self.params, "q_j"))
-        axis = np.sum(rotvec, axis=0)
-        norm = np.linalg.norm(axis)
-        axis = axis / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
-        return np.degrees(np.unwrap(rotvec @ axis))
+        return np.degrees(np.unwrap(rotvec @ mean_axis(rotvec)))
 
     def cam_from_object(self):
         """Per model frame ``R (n, 3, 3)``, ``t (n, 3)`` with ``p_in_cam = R p_in_obj + t``."""
@@ -383,6 +387,14 @@ class SfmResult:
                 "uv_observed": self.model.uv, "uv_predicted": self.model.project(self.params),
                 "rejected": self.rejected}
 
+    def per_frame_id(self, values) -> list:
+        """``values (n_frames,)`` per model frame as a list over the frame ids ``0..max``, None for
+        an id without a model frame."""
+        out = [None] * (int(self.tracks.frame.max()) + 1)
+        for fid, v in zip(self.frame_ids, values):
+            out[int(fid)] = _plain(v)
+        return out
+
     def to_json(self) -> dict:
         """The ``scan.json`` content (docs/turntable-scan.md), JSON-ready."""
         out = {"status": self.status, "message": self.message, "usable": self.usable,
@@ -396,10 +408,7 @@ class SfmResult:
         if self.model is None:
             return out
         m, p = self.model, self.params
-        n_ids = int(self.tracks.frame.max()) + 1
-        angles = [None] * n_ids
-        for fid, a in zip(self.frame_ids, self.angles_deg()):
-            angles[int(fid)] = float(a)
+        angles = self.per_frame_id(self.angles_deg())
         K = m.K(p)
         out.update({
             "angles_deg": angles,
@@ -410,6 +419,9 @@ class SfmResult:
             "image_size": None if self.camera.image_size is None else list(self.camera.image_size),
             "rms_px": self.rms_px, "median_error_px": self.median_error_px(),
             "point_sigma": _plain(self.point_sigma), "size": _plain(self.size),
+            "sigma": None if self.sigma is None else dict(
+                {k: (_plain(v) if np.isscalar(v) else [_plain(x) for x in v]) for k, v in self.sigma.items()},
+                angles_deg=self.per_frame_id(self.sigma["angles_deg"])),
             "observations": int(m.n_observations), "rejected": int(self.rejected.sum()),
             "tracks_with_rejections": int(len(set(self.track_ids[m.ipoint[self.rejected]]))),
             "n_frames": int(m.n_frames), "n_points": int(m.n_points),
@@ -470,6 +482,14 @@ def _rotvecs(q: np.ndarray) -> np.ndarray:
     angle = 2 * np.arctan2(s, q[:, 0])
     scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)
     return q[:, 1:] * scale[:, None]
+
+
+def mean_axis(rotvec: np.ndarray) -> np.ndarray:
+    """``(3,)`` unit direction of the sum of ``rotvec (n, 3)``, the free-motion rotation axis the
+    angles are measured about; ``+z`` when the sum is zero."""
+    axis = np.sum(rotvec, axis=0)
+    norm = np.linalg.norm(axis)
+    return axis / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
 
 
 # -- problem pieces -----------------------------------------------------------------------------------
@@ -1058,25 +1078,56 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
     return res, history, model, points, obs, verdict
 
 
-def point_sigma_median(model: TurntableModel, params: Params, sigma: float, solver: str,
-                       reported: np.ndarray) -> float:
-    """Median over the ``reported (n_points,)`` points of ``sqrt(trace C_i)``, ``C_i`` the marginal
-    covariance of point ``i``
-    at ``params``, in scene units, at the noise the residuals show (the covariance for the stated
-    noise times ``sigma``, :func:`residual_sigma`). ``inf`` when the normal equations are singular
-    (an undetermined structure).
+def covariance_solve(model: TurntableModel, params: Params, solver: str) -> Result:
+    """The engine Result at ``params`` with the covariance of ``model``'s active parameters
+    (``covariance`` None and ``message`` saying why when the normal equations are singular).
 
     The information is that of every observation of ``model``, the rejected ones too: they are few,
     and without them a point could lose all its observations and with it the gauge it carries. The
     engine computes the covariance after one LM iteration damped to a step of nothing
     (``initial_trust_radius`` 1e-30), i.e. at ``params``.
     """
-    res = solve(model, params, SolveOptions(solver=solver, max_iterations=1, initial_trust_radius=1e-30,
-                                            reject_sigma=None, compute_covariance=True))
-    if not res.usable or res.covariance is None:
+    return solve(model, params, SolveOptions(solver=solver, max_iterations=1, initial_trust_radius=1e-30,
+                                             reject_sigma=None, compute_covariance=True))
+
+
+def point_sigma_median(result: Result, sigma: float) -> float:
+    """Median over the points of ``sqrt(trace C_i)``, ``C_i`` the marginal covariance of point ``i``
+    in ``result`` (:func:`covariance_solve`), in scene units, at the noise the residuals show (the
+    covariance for the stated noise times ``sigma``, :func:`residual_sigma`). ``inf`` without a
+    covariance (an undetermined structure)."""
+    if not result.usable or result.covariance is None:
         return float("inf")
-    trace = np.trace(res.covariance.points, axis1=1, axis2=2)[reported]
+    trace = np.trace(result.covariance.points, axis1=1, axis2=2)
     return float(np.sqrt(np.median(trace)) * sigma)
+
+
+def scan_sigmas(model: TurntableModel, params: Params, result: Result, sigma: float) -> dict | None:
+    """Standard deviations of scan.json's quantities from ``result``'s covariance at the noise
+    ``sigma`` (:func:`residual_sigma`), by the delta method (:func:`reconstruct.uncertainty.
+    derived_sigmas`); 0 where a quantity is fixed (the gauge frame's angle, a known camera's globals),
+    None without a covariance.
+
+    Returns
+    -------
+    dict: ``angles_deg (n_frames,)`` per model frame (free motion: of the angle about the mean axis,
+    :meth:`SfmResult.angles_deg`), ``f_px``, ``pp (2,)``, ``k (2,)``, ``c (3,)``, ``t_cam_table (3,)``,
+    ``tilt_deg``, ``distance``.
+    """
+    if not result.usable or result.covariance is None:
+        return None
+    d = derived_sigmas(model, params, result, sigma)
+    out = {"f_px": d["f_px"], "pp": [d["cx"], d["cy"]], "k": d["dist"][:2], "c": d["c"],
+           "t_cam_table": d["t"], "tilt_deg": d["tilt_deg"], "distance": d["distance"]}
+    if model.motion == "turntable":
+        out["angles_deg"] = d["angles_deg"]
+        return out
+    G = Gradient(result.covariance, sigma)
+    rotvec = _rotvecs(model.value(params, "q_j"))
+    grad = angle_about_axis_gradient_deg(rotvec, mean_axis(rotvec))
+    out["angles_deg"] = [G.sigma({("frame", "q_j", j, a): grad[j, a] for a in range(3)})
+                         for j in range(model.n_frames)]
+    return out
 
 
 BEHIND_CAMERA, AMBIGUOUS, UNCERTAIN = "behind_camera", "ambiguous", "uncertain"
@@ -1265,16 +1316,19 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     if options.refine_camera and m_final.motion == "turntable":
         params = turn_to_convention(m_final, params)
     behind = int(np.sum(~m_final.in_front(params)))
-    # the covariance of the solve (every point it used), over the points reported
-    point_sigma = point_sigma_median(model, res.params, residual_sigma(m_final, params, rejected),
-                                     options.solver, keep)
+    # the covariance of the reported solution
+    cov = covariance_solve(m_final, params, options.solver)
+    noise = residual_sigma(m_final, params, rejected)
+    point_sigma = point_sigma_median(cov, noise)
     X = params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
     status, why = usability(stages, behind, point_sigma, size)
     dropped = int((~keep).sum())
     notes = [why] * bool(why) + [res.message] + [
-        f"{dropped} points left by the rejection with fewer than three observations are not reported"] * bool(dropped)
+        f"{dropped} points left by the rejection with fewer than three observations are not reported"] * bool(dropped) + [
+        f"no standard deviations: {cov.message}"] * (cov.covariance is None)
     return SfmResult(status, "; ".join(notes), tracks, camera,
                      options, m_final, params, data.frame_ids, data.track_ids[pts_sorted], data.rows[obs],
                      rejected.copy(), history, offset, stages, reversals, truth_points,
-                     int(state.point_bad.sum()), base.angle_start, point_sigma, size)
+                     int(state.point_bad.sum()), base.angle_start, point_sigma, size,
+                     scan_sigmas(m_final, params, cov, noise))

@@ -197,8 +197,43 @@ def test_scan_json_has_angles_for_every_frame_id_and_points_by_track():
     assert [p["track"] for p in j["points"]] == sorted(set(gap.track.tolist()))
     assert set(j) >= {"rms_px", "iterations", "history", "points", "rejected", "q_cam_table",
                       "f_px", "err3d"}
+    # sigma: per frame id like the angles, 0 at the gauge frame, 0 for the known camera's globals
+    sig = j["sigma"]
+    assert len(sig["angles_deg"]) == 8 and sig["angles_deg"][3] is None and sig["angles_deg"][0] == 0.0
+    assert all(s > 0 for s in sig["angles_deg"][1:] if s is not None)
+    assert sig["f_px"] == sig["tilt_deg"] == sig["distance"] == 0.0
     obs = res.observations()
     assert obs["uv_observed"].shape == obs["uv_predicted"].shape == (res.model.n_observations, 2)
+
+
+def test_angle_sigmas_predict_the_angle_errors_over_noise_draws():
+    # turntable, camera known, 8 frames of 4 deg at 0.5 px; frame 0 is the gauge in both the
+    # reconstruction and the comparison (angles relative to frame 0)
+    errors, sigmas = [], []
+    for seed in range(30):
+        tracks, camera, T, _, _ = sim_case(seed=seed, noise=0.5, step_deg=4.0)
+        res = reconstruct(tracks, camera, SfmOptions(mode="turntable", reject_sigma=None))
+        assert res.usable, res.message
+        angles = res.angles_deg() - res.angles_deg()[0]
+        errors.append((angles - np.subtract(T["angles_deg"], T["angles_deg"][0]))[1:])
+        sigmas.append(res.sigma["angles_deg"][1:])
+    ratio = np.sqrt(np.mean(np.square(errors))) / np.sqrt(np.mean(np.square(sigmas)))
+    # the RMS of n Gaussian draws scatters by 1/sqrt(2 n) relative; n = 30 (the frames of one draw
+    # share its points, so they are not counted as independent): 13 %, three of which is 39 %
+    # (measured 1.11)
+    assert 0.61 < ratio < 1.39, ratio
+
+
+def test_free_motion_angle_gradient_is_the_central_difference():
+    from reconstruct.rotations import quat_from_rotvec, quat_plus
+    from reconstruct.sfm import _rotvecs, mean_axis
+    from reconstruct.uncertainty import angle_about_axis_gradient_deg
+    q = quat_from_rotvec(np.random.default_rng(1).normal(size=(5, 3)))
+    axis = mean_axis(_rotvecs(q))
+    h = 1e-6  # central differences: error ~h^2 times the third derivative, far below 1e-6 deg
+    numeric = np.stack([(np.degrees(_rotvecs(quat_plus(q, h * e)) @ axis)
+                         - np.degrees(_rotvecs(quat_plus(q, -h * e)) @ axis)) / (2 * h) for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(angle_about_axis_gradient_deg(_rotvecs(q), axis), numeric, atol=1e-6)
 
 
 def test_free_motion_with_the_focal_length_estimated():
