@@ -44,7 +44,8 @@ from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.loss import LOSSES
 from reconstruct.model import TurntableModel, recommended_masks
 from reconstruct.problem import Params, block_slices
-from reconstruct.rotations import quat_from_matrix, rz, tilt_deg_gradient, tilt_deg_of_quat
+from reconstruct.rotations import quat_from_matrix, rz, tilt_deg_of_quat
+from reconstruct.uncertainty import derived_sigmas
 
 #: command-line projection names -> the model's (P2 = "scaled": s, eta; P1 = "pinhole": f, t_z)
 PROJECTIONS = {"scaled": "p2", "pinhole": "p1"}
@@ -431,85 +432,6 @@ def solve_pass(model: TurntableModel, params: Params, options: CalibrationOption
         solver=options.solver, max_iterations=options.max_iterations, loss=options.loss,
         loss_scale=options.loss_scale_px, reject_sigma=options.reject_sigma if final else None, compute_covariance=final,
         metrics=metrics))
-
-
-# -- standard deviations of derived quantities -----------------------------------------------------------
-
-class _Gradient:
-    """Sparse gradients over the covariance rows, ``{(group, block, item, component): value}``."""
-
-    def __init__(self, covariance, scale: float):
-        self.cov = covariance
-        self.scale = scale
-        self.rows = {tuple(e): i for i, e in enumerate(covariance.index)}
-
-    def sigma(self, terms) -> float:
-        g = np.zeros(len(self.rows))
-        for key, value in terms.items():
-            if key in self.rows:
-                g[self.rows[key]] += value
-        if not np.all(np.isfinite(g)):
-            return float("nan")
-        return float(np.sqrt(max(g @ self.cov.matrix @ g, 0.0)) * self.scale)
-
-
-def derived_sigmas(model: TurntableModel, params: Params, result: Result) -> dict:
-    """Standard deviation of every reported quantity from the covariance (delta method), scaled by
-    the estimated noise ``sigma_hat``: ``f_px, s, eta, cx, cy, dist (5), tilt_deg, distance,
-    t (3), c (3), angles_deg`` (turntable, per used frame; 0 for the gauge frame). Inactive
-    quantities get 0. Empty without a covariance."""
-    if result.covariance is None:
-        return {}
-    G = _Gradient(result.covariance, result.sigma_hat)
-    g = params.globals_
-    sl = block_slices(model.global_blocks)
-    out = {}
-    one = lambda block, comp=0, item=0, group="global": (group, block, item, comp)
-    if model.projection == "p1":
-        f, t_vec = g[sl["f"]][0], g[sl["t"]]
-        out["f_px"] = G.sigma({one("f"): 1.0})
-        tz = t_vec[2]
-        out["s"] = G.sigma({one("f"): 1.0 / tz, one("t", 2): -f / tz ** 2})
-        out["eta"] = G.sigma({one("t", 2): -1.0 / tz ** 2})
-        t_terms = [{one("t", a): 1.0} for a in range(3)]
-    else:
-        s, eta = g[sl["s"]][0], g[sl["eta"]][0]
-        out["f_px"] = G.sigma({one("s"): 1.0 / eta, one("eta"): -s / eta ** 2})
-        out["s"] = G.sigma({one("s"): 1.0})
-        out["eta"] = G.sigma({one("eta"): 1.0})
-        t_terms = [{one("t_xy", 0): 1.0}, {one("t_xy", 1): 1.0}, {one("eta"): -1.0 / eta ** 2}]
-    out["cx"] = G.sigma({one("pp", 0): 1.0})
-    out["cy"] = G.sigma({one("pp", 1): 1.0})
-    out["dist"] = [G.sigma({one("k", 0): 1.0}), G.sigma({one("k", 1): 1.0}), 0.0, 0.0, 0.0]
-    out["c"] = [G.sigma({one("c", a): 1.0}) for a in range(3)]
-    if model.motion == "turntable":
-        t_cam = model.t_cam_table(params)
-        out["t"] = [G.sigma(terms) for terms in t_terms]
-        dist_terms = {}
-        for a in range(3):
-            for key, v in t_terms[a].items():
-                dist_terms[key] = dist_terms.get(key, 0.0) + v * t_cam[a] / np.linalg.norm(t_cam)
-        out["distance"] = G.sigma(dist_terms)
-        out["tilt_deg"] = G.sigma({one("q_cam_table", a): v
-                                   for a, v in enumerate(tilt_deg_gradient(g[sl["q_cam_table"]]))})
-        out["angles_deg"] = [G.sigma({one("theta", 0, j, "frame"): np.degrees(1.0)})
-                             for j in range(model.n_frames)]
-    else:
-        # frame 0's pose stands for the camera: t = t_j[0] + (global t or (0, 0, 1/eta))
-        fs = block_slices(model.frame_blocks)
-        t_cam = params.frames[0, fs["t_j"]] + model.t_cam_table(params)
-        terms = [{one("t_j", a, 0, "frame"): 1.0} for a in range(3)]
-        if model.projection == "p2":
-            terms[2][one("eta")] = -1.0 / g[sl["eta"]][0] ** 2
-        out["t"] = [G.sigma(tm) for tm in terms]
-        dist_terms = {}
-        for a in range(3):
-            for key, v in terms[a].items():
-                dist_terms[key] = dist_terms.get(key, 0.0) + v * t_cam[a] / np.linalg.norm(t_cam)
-        out["distance"] = G.sigma(dist_terms)
-        out["tilt_deg"] = G.sigma({one("q_j", a, 0, "frame"): v for a, v in
-                                   enumerate(tilt_deg_gradient(params.frames[0, fs["q_j"]]))})
-    return out
 
 
 # -- the result -------------------------------------------------------------------------------------------
