@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from helpers_factorization import perspective_scene
 from reconstruct.factorization import oliensis_werman as ow
 from reconstruct.factorization import oliensis_werman_projective as owp
-from test_factor_oliensis_werman import perspective_scene
 
 
 def pixel_sequence(seed, sigma_px=0.0, **scene):
