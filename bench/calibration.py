@@ -313,9 +313,10 @@ def _efficiency_rows(name, draws_uv, truth, projection, correct_bias):
     return rms, sig, np.mean(errs, axis=0)
 
 
-def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int = 4) -> None:
+def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int = 4, rigs=tuple(RIGS),
+               image_size=None) -> None:
     rows = []
-    for name, rig in RIGS.items():
+    for name, rig in ((n, RIGS[n]) for n in rigs):
         truth = simulate("grid", "szeliski93-calib", frames=48, tracks_only=True, **rig).truth
         cen = truth_uv(truth, "centroids_px")
         sigma_px = 0.03  # about what the detector reaches on the 0.5-grey-level images
@@ -329,12 +330,13 @@ def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int
         uvs, truth_i = [], None
         for s in range(image_draws):
             sim, _ = render(rig, frames=image_frames, seed=1000 + s, step_deg=90.0 / image_frames,
-                            supersample=supersample)
+                            supersample=supersample, image_size=image_size)
             truth_i = sim.truth
             uvs.append(observe_images(sim.images, TARGET).uv)
         if image_draws:
             rms, sig, mean = _efficiency_rows(name, uvs, truth_i, "pinhole", True)
-            rows.append([name, f"images, {image_frames} frames, noise {IMAGE_NOISE} grey, supersample {supersample}",
+            size = "" if image_size is None else f", {image_size[0]}x{image_size[1]} px"
+            rows.append([name, f"images, {image_frames} frames, noise {IMAGE_NOISE} grey, supersample {supersample}{size}",
                          "pinhole", image_draws]
                         + [f"{fmt(r, 3)} / {fmt(s, 3)} = {r / s:.2f}" for r, s in zip(rms, sig)])
             emit("efficiency", rig=name, source="images", projection="pinhole", rms=rms, sigma=sig, mean=mean)
@@ -418,13 +420,17 @@ def main(argv=None) -> int:
     ap.add_argument("--image-frames", type=int, default=8, help="frames per rendered draw (efficiency)")
     ap.add_argument("--image-supersample", type=int, default=4,
                     help="renderer samples per pixel along each axis (efficiency, centres; the preset's is 4)")
+    ap.add_argument("--rig", choices=tuple(RIGS), action="append", help="only this rig (efficiency; repeatable)")
+    ap.add_argument("--image-size", type=lambda t: tuple(int(x) for x in t.split("x")), default=None,
+                    help="WxH of the rendered frames, principal point at the centre (efficiency; default the preset's)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per measurement on stderr")
     args = ap.parse_args(argv)
     EMIT_JSON = args.json
     sections = ("accuracy", "convergence", "efficiency", "boofcv") if args.section == "all" else (args.section,)
     for s in sections:
         if s == "efficiency":
-            efficiency(args.draws, args.image_draws, args.image_frames, args.image_supersample)
+            efficiency(args.draws, args.image_draws, args.image_frames, args.image_supersample,
+                       tuple(args.rig or RIGS), args.image_size)
         elif s == "centres":
             centres(args.image_draws, args.image_supersample)
         else:
