@@ -2,9 +2,11 @@
 
 Exit status: 0 reconstructed; 2 bad input (options, unreadable or empty input, a track file with
 wrong columns or NaN, fewer than three frames, no tracks found, an ``--init`` factorisation given
-incomplete tracks or the wrong kind of feature); 3 the reconstruction is not usable (no parallax,
-the solver failed, a factorisation failed on complete data); 1 an output could not be written (or
-an internal error). Errors are one line on stderr; outputs are written all together or not at all.
+features it cannot take: ``oliensis`` any missing observation, ``tomasi-kanade`` a frame seeing
+fewer than 4 tracks or a track seen in fewer than 2 frames, ``quan-kanade`` fewer than 7 segments
+in a frame or a segment in fewer than 3 frames; or the wrong kind of feature); 3 the
+reconstruction is not usable (no parallax, the solver failed, a factorisation failed on the data
+it took); 1 an output could not be written (or an internal error). Errors are one line on stderr; outputs are written all together or not at all.
 """
 
 from __future__ import annotations
@@ -44,9 +46,11 @@ start (--init):
                  (default)
   tomasi-kanade  weak-perspective factorisation of the tracks; oliensis: small-motion perspective
                  factorisation (tracks or segments); quan-kanade: affine line factorisation
-                 (--segments only). Every feature must be seen in every frame. From such a start
-                 all frames are solved in one batch. A factorisation that fails on complete data
-                 exits 3; incomplete tracks or the wrong kind of feature exit 2.
+                 (--segments only). oliensis needs every feature in every frame; tomasi-kanade
+                 takes partial tracks (4 per frame, each in 2 frames), quan-kanade partial
+                 segments (7 per frame, each in 3 frames). From such a start all frames are
+                 solved in one batch. Features it cannot take, or the wrong kind, exit 2; a
+                 factorisation that fails on the data it took exits 3.
 
 line segments (--segments segments.csv, header frame,segment,u1,v1,u2,v2):
   segments, with INPUT (a tracks.csv) optional, reconstructed together (sections 5, 8.3) with
@@ -67,7 +71,9 @@ camera:
 outputs in --out DIR:
   scan.json        angles_deg per frame id (null without observations), camera (f_px, K,
                    q_cam_table, t_cam_table, tilt_deg), rms_px, median_error_px, iterations,
-                   history, stages, rejected counts, points [{{track, xyz}}], err3d with --truth
+                   history, stages, rejected counts, points [{{track, xyz}}], err3d with --truth,
+                   point_sigma and size, sigma (a standard deviation per angle and camera
+                   quantity; 0 where fixed); docs/turntable-scan.md lists every key
   points.ply       the points (trimesh); mesh.ply their convex hull
   cameras.txt, images.txt, points3D.txt   COLMAP text model (world = object frame)
   transforms.json  nerfstudio-style per-frame camera-to-world poses (OpenGL axes)
@@ -281,7 +287,8 @@ def check_segment_options(args) -> None:
 
 
 def not_usable_start(init) -> int:
-    """Print why a factorisation start is not usable; exit 2 for incomplete input, else 3."""
+    """Print why a factorisation start is not usable; exit 2 for features it cannot take
+    (``incomplete``), else 3."""
     print(f"{PROG}: error: --init {init.method}: no start ({init.status}): {init.message}",
           file=sys.stderr)
     return EXIT_BAD_INPUT if init.status == INCOMPLETE else EXIT_NOT_USABLE

@@ -1,6 +1,7 @@
 """The turntable-scan command: outputs, exit codes and one-line errors."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -49,6 +50,10 @@ def test_report_is_written_from_the_result(seq, tmp_path, capsys):
                      "--truth", seq / "truth.json", "--report", tmp_path / "report", "--quiet"], capsys)
     assert code == EXIT_OK, err
     assert (tmp_path / "report" / "report.html").is_file()
+    rows = {r["name"]: r for r in json.loads((tmp_path / "report" / "report.json").read_text())["table"]}
+    # the calibration is given: the camera's quantities are fixed (sigma 0), shown as such
+    assert rows["f_px"]["sigma"] == 0.0 and rows["tilt_deg"]["sigma"] == 0.0
+    assert "(fixed)" in (tmp_path / "report" / "report.html").read_text()
 
 
 def test_summary_line_and_verbose_stages(seq, tmp_path, capsys):
@@ -63,12 +68,18 @@ def test_summary_line_and_verbose_stages(seq, tmp_path, capsys):
 def test_without_calibration_the_camera_is_estimated_from_the_guess(seq, tmp_path, capsys):
     out = tmp_path / "guess"
     code, err = run([seq / "tracks.csv", "--out", out, "--image-size", "640x480", "--quiet",
-                     "--truth", seq / "truth.json"], capsys)
+                     "--truth", seq / "truth.json", "--report", tmp_path / "report"], capsys)
     assert code == EXIT_OK, err
     scan = json.loads((out / "scan.json").read_text())
     assert scan["camera_source"] == "guess" and scan["refine_camera"]
     # 8 frames of 4 deg on a 90 px sphere pin f only loosely; the shape is still within a few %
     assert scan["err3d"]["similarity"] < 5.0
+    # the estimated camera has standard deviations, and the report's table shows them as value ± sigma
+    assert scan["sigma"]["f_px"] > 0 and scan["sigma"]["tilt_deg"] > 0
+    rows = {r["name"]: r for r in json.loads((tmp_path / "report" / "report.json").read_text())["table"]}
+    assert rows["tilt_deg"]["sigma"] == scan["sigma"]["tilt_deg"]
+    html = (tmp_path / "report" / "report.html").read_text()
+    assert re.search(r"<td>tilt_deg</td><td>deg</td><td class=\"num\">[0-9.]+ ± [0-9.]+</td>", html)
 
 
 @pytest.mark.parametrize("content,needle", [
@@ -195,6 +206,24 @@ def test_init_with_incomplete_tracks_is_bad_input(sphere, tmp_path, capsys):
     code, err = run([holed, "--out", tmp_path / "s", "--calibration", sphere / "truth.json",
                      "--init", "oliensis", "--quiet"], capsys)
     assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and "incomplete" in err
+
+
+def test_init_tomasi_kanade_takes_partial_tracks_but_not_too_sparse_ones(sphere, tmp_path, capsys):
+    lines = (sphere / "tracks.csv").read_text().splitlines()
+    header, rows = lines[0], [r.split(",") for r in lines[1:]]
+    (tmp_path / "in").mkdir()                                    # outputs may not go beside inputs
+    holed = tmp_path / "in" / "holed.csv"
+    holed.write_text("\n".join([header] + [",".join(r) for r in rows[1:]]) + "\n")  # one missing
+    code, err = run([holed, "--out", tmp_path / "s", "--calibration", sphere / "truth.json",
+                     "--init", "tomasi-kanade", "--quiet"], capsys)
+    assert code == EXIT_OK, err
+    # frame 0 keeps 3 tracks: fewer than the 4 an affine camera needs
+    sparse = tmp_path / "in" / "sparse.csv"
+    keep = [r for r in rows if r[0] != "0" or int(r[1]) < 3]
+    sparse.write_text("\n".join([header] + [",".join(r) for r in keep]) + "\n")
+    code, err = run([sparse, "--out", tmp_path / "t", "--calibration", sphere / "truth.json",
+                     "--init", "tomasi-kanade", "--quiet"], capsys)
+    assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and "4 tracks in every frame" in err
 
 
 def test_segments_write_scan_json_and_a_ply_with_edges(cube, tmp_path, capsys):
