@@ -49,6 +49,7 @@ from tqdm import tqdm
 from reconstruct.align import align_affine, align_projective, align_similarity
 from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.api import robust_sigma
+from reconstruct.engine.layout import Layout
 from reconstruct.engine.loss import LOSSES, correction
 from reconstruct.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
 from reconstruct.problem import Params
@@ -954,6 +955,18 @@ def residual_sigma(model: TurntableModel, params: Params, rejected: np.ndarray) 
     return robust_sigma(np.sqrt(np.einsum("nk,nk->n", r, r)), model.residual_dim)
 
 
+def fitted_noise(model: TurntableModel, params: Params, rejected: np.ndarray) -> float:
+    """The noise behind the residuals, in units of the stated one: :func:`residual_sigma` times
+    ``sqrt(k N / (k N - n_active))`` over the ``N`` observations not ``rejected (N_model,)`` (fitted
+    residuals are smaller than the noise by that factor, the degrees of freedom the engine's
+    ``sigma_hat`` counts); NaN without redundancy."""
+    n_residuals = model.residual_dim * int(np.sum(~rejected))
+    dof = n_residuals - Layout(model).n_active
+    if dof <= 0:
+        return float("nan")
+    return residual_sigma(model, params, rejected) * float(np.sqrt(n_residuals / dof))
+
+
 def common_cost(model: TurntableModel, a, b, options: SolveOptions) -> tuple[float, float]:
     """The engine's cost ``0.5 sum rho(|r|^2)`` (``options.loss``) of engine results ``a`` and ``b``
     over the observations neither rejected (the costs the engine reports are over each branch's
@@ -1094,7 +1107,7 @@ def covariance_solve(model: TurntableModel, params: Params, solver: str) -> Resu
 def point_sigma_median(result: Result, sigma: float) -> float:
     """Median over the points of ``sqrt(trace C_i)``, ``C_i`` the marginal covariance of point ``i``
     in ``result`` (:func:`covariance_solve`), in scene units, at the noise the residuals show (the
-    covariance for the stated noise times ``sigma``, :func:`residual_sigma`). ``inf`` without a
+    covariance for the stated noise times ``sigma``, :func:`fitted_noise`). ``inf`` without a
     covariance (an undetermined structure)."""
     if not result.usable or result.covariance is None:
         return float("inf")
@@ -1104,7 +1117,7 @@ def point_sigma_median(result: Result, sigma: float) -> float:
 
 def scan_sigmas(model: TurntableModel, params: Params, result: Result, sigma: float) -> dict | None:
     """Standard deviations of scan.json's quantities from ``result``'s covariance at the noise
-    ``sigma`` (:func:`residual_sigma`), by the delta method (:func:`reconstruct.uncertainty.
+    ``sigma`` (:func:`fitted_noise`), by the delta method (:func:`reconstruct.uncertainty.
     derived_sigmas`); 0 where a quantity is fixed (the gauge frame's angle, a known camera's globals),
     None without a covariance.
 
@@ -1318,7 +1331,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     behind = int(np.sum(~m_final.in_front(params)))
     # the covariance of the reported solution
     cov = covariance_solve(m_final, params, options.solver)
-    noise = residual_sigma(m_final, params, rejected)
+    noise = fitted_noise(m_final, params, rejected)
     point_sigma = point_sigma_median(cov, noise)
     X = params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))

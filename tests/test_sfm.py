@@ -220,7 +220,7 @@ def test_angle_sigmas_predict_the_angle_errors_over_noise_draws():
     ratio = np.sqrt(np.mean(np.square(errors))) / np.sqrt(np.mean(np.square(sigmas)))
     # the RMS of n Gaussian draws scatters by 1/sqrt(2 n) relative; n = 30 (the frames of one draw
     # share its points, so they are not counted as independent): 13 %, three of which is 39 %
-    # (measured 1.11)
+    # (measured 0.98)
     assert 0.61 < ratio < 1.39, ratio
 
 
