@@ -1152,7 +1152,8 @@ AMBIGUOUS_CHI2 = 9.0
 AMBIGUOUS_GAP_REL = 0.1
 #: a structure whose points' standard deviation (``SfmResult.point_sigma``) exceeds this fraction of
 #: its size is not determined by the data. Generous: on the paper's sphere test, 8 frames of 1
-#: degree at 1 px, it is 104 % with free motion and 28 % on the turntable (it scales with the noise)
+#: degree at 1 px (seed 0), it is 35 % with free motion (which is ``ambiguous`` there) and 26 % on the
+#: turntable (it scales with the noise)
 UNCERTAIN_REL = 0.5
 
 
