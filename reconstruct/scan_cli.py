@@ -38,7 +38,7 @@ GUESS_TILT_DEG, GUESS_FOV_DEG = 135.0, 30.0
 EPILOG = f"""\
 input:
   INPUT is a folder of images (frame k = k-th image in natural name order; tracked with
-  --tracker, default klt) or a tracks.csv (header frame,track,u,v[,sigma]; see
+  --tracker, default monotonicity) or a tracks.csv (header frame,track,u,v[,sigma]; see
   docs/conventions.md). With a tracks.csv and no calibration, --image-size gives the frame size.
 
 start (--init):
@@ -118,8 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="start of the solve (default plane; see below)")
     ap.add_argument("--out", required=True, metavar="DIR", help="output folder (created if absent)")
     ap.add_argument("--calibration", metavar="FILE", help="calib.json of calibrate-camera")
-    ap.add_argument("--tracker", choices=TRACKERS, default="klt",
-                    help="feature tracker for image input (default klt)")
+    ap.add_argument("--tracker", choices=TRACKERS, default="monotonicity",
+                    help="feature tracker for image input (default monotonicity)")
     ap.add_argument("--mode", choices=MODES, default="turntable",
                     help="turntable: one angle per frame; free: rotation and translation per frame")
     ap.add_argument("--image-size", type=_image_size, metavar="WxH",
