@@ -314,7 +314,7 @@ def _efficiency_rows(name, draws_uv, truth, projection, correct_bias):
 
 
 def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int = 4, rigs=tuple(RIGS),
-               image_size=None) -> None:
+               image_size=None, sheet_margin_mm=None) -> None:
     rows = []
     for name, rig in ((n, RIGS[n]) for n in rigs):
         truth = simulate("grid", "szeliski93-calib", frames=48, tracks_only=True, **rig).truth
@@ -330,12 +330,13 @@ def efficiency(draws: int, image_draws: int, image_frames: int, supersample: int
         uvs, truth_i = [], None
         for s in range(image_draws):
             sim, _ = render(rig, frames=image_frames, seed=1000 + s, step_deg=90.0 / image_frames,
-                            supersample=supersample, image_size=image_size)
+                            supersample=supersample, image_size=image_size, margin=sheet_margin_mm)
             truth_i = sim.truth
             uvs.append(observe_images(sim.images, TARGET).uv)
         if image_draws:
             rms, sig, mean = _efficiency_rows(name, uvs, truth_i, "pinhole", True)
             size = "" if image_size is None else f", {image_size[0]}x{image_size[1]} px"
+            size += "" if sheet_margin_mm is None else f", sheet margin {sheet_margin_mm:g} mm"
             rows.append([name, f"images, {image_frames} frames, noise {IMAGE_NOISE} grey, supersample {supersample}{size}",
                          "pinhole", image_draws]
                         + [f"{fmt(r, 3)} / {fmt(s, 3)} = {r / s:.2f}" for r, s in zip(rms, sig)])
@@ -423,6 +424,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rig", choices=tuple(RIGS), action="append", help="only this rig (efficiency; repeatable)")
     ap.add_argument("--image-size", type=lambda t: tuple(int(x) for x in t.split("x")), default=None,
                     help="WxH of the rendered frames, principal point at the centre (efficiency; default the preset's)")
+    ap.add_argument("--sheet-margin", type=float, default=None,
+                    help="sheet beyond the outer dots' centres, mm (efficiency; the preset's is 9.5)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per measurement on stderr")
     args = ap.parse_args(argv)
     EMIT_JSON = args.json
@@ -430,7 +433,7 @@ def main(argv=None) -> int:
     for s in sections:
         if s == "efficiency":
             efficiency(args.draws, args.image_draws, args.image_frames, args.image_supersample,
-                       tuple(args.rig or RIGS), args.image_size)
+                       tuple(args.rig or RIGS), args.image_size, args.sheet_margin)
         elif s == "centres":
             centres(args.image_draws, args.image_supersample)
         else:
