@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from calib.detect import Dots, conical_template, detect_dots
-from test_detect_render import intensity_centroid, render_coverage, shade
+from helpers_detect import intensity_centroid, render_coverage, shade
 
 
 def one_dot(u, v, radius_px, shape=(64, 64)):

@@ -5,7 +5,7 @@ import pytest
 
 from calib.detect import (apply_homography, detect_dots, ellipse_centres_px, ellipse_to_conic,
                           perspective_bias_px)
-from test_detect_render import R_CAM_OBJ_FRONTAL, camera_homography, render_coverage, rot_x, shade
+from helpers_detect import R_CAM_OBJ_FRONTAL, camera_homography, render_coverage, rot_x, shade
 
 
 def tilted_h(tilt_deg=50.0):

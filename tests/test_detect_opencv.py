@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from calib.detect import detect_dots, ellipse_centres_px, perspective_bias_px
 from calib.target import DotGrid
-from test_detect_render import apply_h, grid_view, render_coverage, shade
+from helpers_detect import apply_h, grid_view, render_coverage, shade
 
 SIZE_HW = (360, 480)
 TARGET = DotGrid(7, 7, 19.0, 9.5)

@@ -8,7 +8,7 @@ from calib.detect import apply_homography, detect_dots
 from calib.grid import (GridLabels, associate, label_grid, local_spacing_px, off_homography, rigid_2d,
                         track_grid, track_images)
 from calib.target import DotGrid
-from test_detect_render import camera_homography, grid_view, render_coverage, rot_x, rot_z, shade
+from helpers_detect import camera_homography, grid_view, render_coverage, rot_x, rot_z, shade
 
 SIZE_HW = (360, 480)
 
