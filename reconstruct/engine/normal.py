@@ -102,7 +102,7 @@ class Linearization:
         frame (B) and the active globals (C); ``At``, ``Bt``, ``Ct`` are views of it.
     V : (n_points, pt, pt); g_p : (n_points, pt); U : (n_c, n_c); g_c : (n_c,);
     W_fp : (n_pairs, ft, pt); W_gp : (n_points, gt, pt).
-    W_dense : ``W`` as ``(n_points, n_c, pt)`` and as ``(n_c, n_points * pt)``, built on first use.
+    W_dense : ``W^T`` per point, ``(n_points, pt, n_c)`` (:func:`dense_w`), built on first use.
     """
 
     cost: float
@@ -110,7 +110,7 @@ class Linearization:
     Jt: np.ndarray
     pt: int
     ft: int
-    W_dense: tuple | None = None
+    W_dense: np.ndarray | None = None
 
     @property
     def At(self) -> np.ndarray:
@@ -246,13 +246,16 @@ class Step:
 
 
 def dense_w(lin: Linearization, st: Structure) -> np.ndarray:
-    """``W`` as a dense ``(n_points, n_c, pt)`` array: row block of point ``i`` is ``W_i^T``'s transpose,
-    frames' rows first, then the globals'."""
+    """``W^T`` per point as a dense ``(n_points, pt, n_c)`` array (frames' columns first, then the
+    globals'): ``W[i] = W_i^T``, so the reduced system's products are single matrix products over
+    ``(n_points * pt, n_c)`` without a transposing copy."""
     lay = st.layout
-    Wf = np.zeros((lay.n_points, lay.n_frames, lay.ft, lay.pt))
+    W = np.zeros((lay.n_points, lay.pt, lay.n_c))
     if lay.n_frames:
-        Wf[st.pair_point, st.pair_frame] = lin.W_fp          # (frame, point) pairs are distinct
-    return np.concatenate([Wf.reshape(lay.n_points, lay.nfft, lay.pt), lin.W_gp], axis=1)
+        cols = st.pair_frame[:, None] * lay.ft + np.arange(lay.ft)               # (n_pairs, ft)
+        W[st.pair_point[:, None], :, cols] = lin.W_fp      # (frame, point) pairs are distinct
+    W[:, :, lay.nfft:] = lin.W_gp.transpose(0, 2, 1)
+    return W
 
 
 def _reduced_system(lin: Linearization, st: Structure, V_inv: np.ndarray, S: np.ndarray):
@@ -262,12 +265,11 @@ def _reduced_system(lin: Linearization, st: Structure, V_inv: np.ndarray, S: np.
     nfft, n_c, n_p = lay.nfft, lay.n_c, lay.n_points
     if st.dense_w:
         if lin.W_dense is None:                 # once per linearization, reused by rejected steps
-            W = dense_w(lin, st)
-            lin.W_dense = (W, np.ascontiguousarray(W.transpose(1, 0, 2).reshape(n_c, -1)))
-        W, W2 = lin.W_dense                                                # W2: (n_c, n_p * pt)
-        T2 = np.matmul(W, V_inv).transpose(1, 0, 2).reshape(n_c, -1)
-        S -= T2 @ W2.T
-        return T2 @ lin.g_p.ravel(), lambda delta_c: (delta_c @ W2).reshape(n_p, lay.pt)
+            lin.W_dense = dense_w(lin, st)
+        W = lin.W_dense                                                    # (n_p, pt, n_c)
+        T = np.matmul(V_inv.transpose(0, 2, 1), W).reshape(-1, n_c)       # rows of (W V^-1)^T
+        S -= T.T @ W.reshape(-1, n_c)
+        return T.T @ lin.g_p.ravel(), lambda delta_c: W @ delta_c
     extra = np.zeros(n_c)
     Tg = np.matmul(lin.W_gp, V_inv)                                        # (n_p, gt, pt)
     S[nfft:, nfft:] -= np.tensordot(Tg, lin.W_gp, axes=([0, 2], [0, 2]))
@@ -383,6 +385,6 @@ def covariance_blocks(lin: Linearization, st: Structure):
         C_c = scipy.linalg.cho_solve(factor, np.eye(act.size))
     if not lay.points_solved:
         return C_c, None
-    Q = np.matmul(V_inv, dense_w(lin, st).transpose(0, 2, 1))[:, :, act]     # V^-1 W^T, (n_p, pt, n_act)
+    Q = np.matmul(V_inv, dense_w(lin, st))[:, :, act]                      # V^-1 W^T, (n_p, pt, n_act)
     C_points = V_inv + np.einsum("pia,ab,pjb->pij", Q, C_c, Q, optimize=True)
     return C_c, C_points
