@@ -138,6 +138,13 @@ def _as_index(name: str, values, n: int) -> np.ndarray:
     return arr.astype(np.int64)
 
 
+def _observation_last(n: int, k: int, m: int) -> np.ndarray:
+    """An uninitialised ``(n, k, m)`` array stored observation-last: its ``transpose(1, 2, 0)``
+    is C-contiguous, so each Jacobian entry is one contiguous row over the observations (chunks
+    write contiguous runs and the engine's observation-last copy is a plain copy)."""
+    return np.empty((k, m, n)).transpose(2, 0, 1)
+
+
 class TurntableModel(LeastSquaresProblem):
     """Eq. 4 of Szeliski & Kang over ``N`` point observations, vectorized.
 
@@ -377,8 +384,8 @@ class TurntableModel(LeastSquaresProblem):
             ctx["s"], ctx["eta"] = g[sl["s"]][0], g[sl["eta"]][0]
         out = [np.empty((n, 2)), np.empty((n, 3))]
         if jacobians:
-            out += [np.empty((n, 2, self.point_dim)), np.empty((n, 2, self.frame_dim)),
-                    np.empty((n, 2, self.global_dim))]
+            out += [_observation_last(n, 2, dim) for dim in (self.point_dim, self.frame_dim,
+                                                            self.global_dim)]
         else:
             out += [None, None, None]
         for start in range(0, n, _CHUNK):
@@ -453,7 +460,8 @@ class TurntableModel(LeastSquaresProblem):
 
     def evaluate(self, params: Params, jacobians: bool = True) -> Evaluation:
         """Whitened residuals ``W (u(a) - uv)`` ``(N, 2)`` and ambient Jacobian blocks
-        ``J_point (N, 2, 3)``, ``J_frame (N, 2, frame_dim)``, ``J_global (N, 2, global_dim)``."""
+        ``J_point (N, 2, 3)``, ``J_frame (N, 2, frame_dim)``, ``J_global (N, 2, global_dim)``
+        (stored observation-last: ``J.transpose(1, 2, 0)`` is contiguous)."""
         self.check_params(params)
         r, _, J_point, J_frame, J_global = self._pass(params, jacobians)
         return Evaluation(r, J_point, J_frame, J_global)

@@ -35,6 +35,34 @@ def segment_sums(index: np.ndarray, M: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+@dataclass
+class Segments:
+    """The grouping of observations by an item index (point, frame or pair) for per-item sums.
+
+    When the index is sorted (observations stored item by item, as tracks usually are) the sums
+    are one ``np.add.reduceat`` over all rows, about 3x faster than :func:`segment_sums`.
+    """
+
+    index: np.ndarray
+    n: int
+
+    def __post_init__(self):
+        self.is_sorted = bool(np.all(self.index[1:] >= self.index[:-1]))
+        if self.is_sorted:
+            counts = np.bincount(self.index, minlength=self.n)
+            self.present = np.flatnonzero(counts)              # items with observations
+            self.starts = (np.cumsum(counts) - counts)[self.present]
+
+    def sums(self, M: np.ndarray) -> np.ndarray:
+        """``M (m, N)`` -> ``(n, m)`` per-item sums, as :func:`segment_sums`."""
+        if not self.is_sorted:
+            return segment_sums(self.index, M, self.n)
+        out = np.zeros((self.n, M.shape[0]))
+        if self.present.size:
+            out[self.present] = np.add.reduceat(M, self.starts, axis=1).T
+        return out
+
+
 #: ``W`` (frames + globals x points) is held dense, ``(n_points, n_c, pt)``, up to this many entries
 #: (80 MB): a turntable with 36 one-angle frames and 55k points needs 7e6. Beyond it (many cameras,
 #: as in BAL) the frame part stays a block-sparse BSR matrix.
@@ -66,12 +94,17 @@ class Structure:
         self.n_used = int(self.used.sum())
         if self.dense_w is None:
             self.dense_w = lay.n_points * lay.n_c * lay.pt <= DENSE_W_MAX_ENTRIES
+        if lay.points_solved:
+            self.by_point = Segments(self.ipoint, lay.n_points)
+        if lay.n_frames:
+            self.by_frame = Segments(self.iframe, lay.n_frames)
         if lay.points_solved and lay.n_frames:
             key = self.iframe * lay.n_points + self.ipoint
             uniq, self.pair_of_obs = np.unique(key, return_inverse=True)
             self.pair_point = uniq % lay.n_points
             self.pair_frame = uniq // lay.n_points
             self.pair_indptr = np.searchsorted(self.pair_frame, np.arange(lay.n_frames + 1))
+            self.by_pair = Segments(self.pair_of_obs, uniq.size)
 
     def buffer(self, name: str, shape: tuple) -> np.ndarray:
         """A work array kept for the whole solve (fresh 100-MB arrays every iteration cost page
@@ -143,8 +176,9 @@ def robust_cost(ev: Evaluation, loss: str, loss_scale: float, used: np.ndarray) 
     return float(correction(loss, loss_scale, r)[0].sum())
 
 
-#: observations per chunk of the per-observation products (keeps einsum's operands in cache)
-CHUNK = 65536
+#: observations per chunk of the per-observation products (keeps einsum's operands in cache; at
+#: 250k observations 8192 was measured 20 % faster than 65536)
+CHUNK = 8192
 
 
 def _outer(X: np.ndarray, Y: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -153,6 +187,20 @@ def _outer(X: np.ndarray, Y: np.ndarray, out: np.ndarray) -> np.ndarray:
     for s in range(0, X.shape[2], CHUNK):
         np.einsum("kan,kbn->abn", X[:, :, s:s + CHUNK], Y[:, :, s:s + CHUNK], out=out[:, :, s:s + CHUNK])
     return out
+
+
+def _sparse_map_rows(J: np.ndarray, T: np.ndarray, out: np.ndarray) -> None:
+    """``out[:, t] = sum_a T[a, t] J[:, a]`` for observation-last ``J (k, dim, N)`` and a sparse map
+    ``T (dim, c)`` (identity columns and quaternion plus-Jacobians): a few row operations over
+    ``N`` instead of a matrix product."""
+    for t in range(T.shape[1]):
+        nz = np.flatnonzero(T[:, t])
+        if not nz.size:
+            out[:, t] = 0.0
+            continue
+        np.multiply(J[:, nz[0]], T[nz[0], t], out=out[:, t])
+        for a in nz[1:]:
+            out[:, t] += T[a, t] * J[:, a]
 
 
 def linearize(problem: LeastSquaresProblem, st: Structure, x: Params, ev: Evaluation,
@@ -171,7 +219,7 @@ def linearize(problem: LeastSquaresProblem, st: Structure, x: Params, ev: Evalua
         Jt[:, pt:pt + ft] = lay.frame.to_tangent(ev.J_frame, x.frames[st.iframe]).transpose(1, 2, 0)
     if lay.gt:
         T = lay.glob.global_tangent_map(x.globals_, lay.g_cols)           # (global_dim, gt)
-        Jt[:, pt + ft:] = np.einsum("nkg,gt->ktn", ev.J_global, T, optimize=True)
+        _sparse_map_rows(ev.J_global.transpose(1, 2, 0), T, Jt[:, pt + ft:])
     rt = np.ascontiguousarray(ev.residuals.T)
     if loss == "none":
         used_r = rt if st.n_used == n else rt[:, st.used]
@@ -199,21 +247,19 @@ def _normal_equations(lin: Linearization, st: Structure) -> None:
     g = np.einsum("kan,kn->an", Jt, rt)                                     # J^T r rows, (pt+ft+gt, N)
     if pt:
         P = _outer(Jt, lin.At, st.buffer("P", (Jt.shape[1], pt, n)))       # [A^T A; B^T A; C^T A]
-        lin.V = segment_sums(st.ipoint, P[:pt].reshape(pt * pt, n), n_p).reshape(n_p, pt, pt)
-        lin.W_gp = segment_sums(st.ipoint, P[pt + ft:].reshape(gt * pt, n), n_p).reshape(n_p, gt, pt)
-        lin.g_p = segment_sums(st.ipoint, g[:pt], n_p)
+        lin.V = st.by_point.sums(P[:pt].reshape(pt * pt, n)).reshape(n_p, pt, pt)
+        lin.W_gp = st.by_point.sums(P[pt + ft:].reshape(gt * pt, n)).reshape(n_p, gt, pt)
+        lin.g_p = st.by_point.sums(g[:pt])
         if ft:
-            n_pairs = st.pair_point.shape[0]
-            lin.W_fp = segment_sums(st.pair_of_obs, P[pt:pt + ft].reshape(ft * pt, n), n_pairs
-                                    ).reshape(n_pairs, ft, pt)
+            lin.W_fp = st.by_pair.sums(P[pt:pt + ft].reshape(ft * pt, n)).reshape(-1, ft, pt)
     if ft:
         Q = _outer(Jt[:, pt:], lin.Bt, st.buffer("Q", (ft + gt, ft, n)))    # [B^T B; C^T B]
-        U_ff = segment_sums(st.iframe, Q[:ft].reshape(ft * ft, n), nf).reshape(nf, ft, ft)
+        U_ff = st.by_frame.sums(Q[:ft].reshape(ft * ft, n)).reshape(nf, ft, ft)
         rows = (np.arange(nf)[:, None, None] * ft + np.arange(ft)[None, :, None]).repeat(ft, 2)
         cols = (np.arange(nf)[:, None, None] * ft + np.arange(ft)[None, None, :]).repeat(ft, 1)
         U[rows.ravel(), cols.ravel()] = U_ff.ravel()
-        g_c[:nfft] = segment_sums(st.iframe, g[pt:pt + ft], nf).ravel()
-        U_gf = segment_sums(st.iframe, Q[ft:].reshape(gt * ft, n), nf).reshape(nf, gt, ft)
+        g_c[:nfft] = st.by_frame.sums(g[pt:pt + ft]).ravel()
+        U_gf = st.by_frame.sums(Q[ft:].reshape(gt * ft, n)).reshape(nf, gt, ft)
         U_fg = U_gf.transpose(0, 2, 1).reshape(nfft, gt)
         U[:nfft, nfft:] = U_fg
         U[nfft:, :nfft] = U_fg.T
