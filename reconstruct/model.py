@@ -145,6 +145,23 @@ def _observation_last(n: int, k: int, m: int) -> np.ndarray:
     return np.empty((k, m, n)).transpose(2, 0, 1)
 
 
+def _cross_rows(x: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``x_n x A[n, i]`` for ``x (n, 3)`` and every row of ``A (n, k, 3)``; ``(n, k, 3)``, the
+    formulas of ``np.cross`` without its broadcasting copies (3x faster)."""
+    out = np.empty(A.shape)
+    x0, x1, x2 = x[:, None, 0], x[:, None, 1], x[:, None, 2]
+    out[..., 0] = x1 * A[..., 2] - x2 * A[..., 1]
+    out[..., 1] = x2 * A[..., 0] - x0 * A[..., 2]
+    out[..., 2] = x0 * A[..., 1] - x1 * A[..., 0]
+    return out
+
+
+def _times_matrix(A: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``A @ M`` for a stack ``A (n, k, a)`` and one matrix ``M (a, b)``, as a single 2-D product
+    (the stacked product loops over ``n`` small products: 2-10x slower at 32k observations)."""
+    return (A.reshape(-1, A.shape[-1]) @ M).reshape(A.shape[:-1] + M.shape[1:])
+
+
 class TurntableModel(LeastSquaresProblem):
     """Eq. 4 of Szeliski & Kang over ``N`` point observations, vectorized.
 
@@ -435,8 +452,8 @@ class TurntableModel(LeastSquaresProblem):
         Jg[:, :, sl["pp"]] = self._whiten_identity(rows)
         Jg[:, :, sl["k"]] = self._whiten(du_dk, rows)
         # A d(R y)/dq_k = A (omega_k x x_rel) = (x_rel x A_i) . omega_k per row A_i of A
-        Jg[:, :, sl["q_cam_table"]] = np.cross(x_rel[:, None, :], A) @ ctx["omega_ct"]
-        B = A @ R_ct  # d r / d y
+        Jg[:, :, sl["q_cam_table"]] = _times_matrix(_cross_rows(x_rel, A), ctx["omega_ct"])
+        B = _times_matrix(A, R_ct)  # d r / d y
 
         Jp = J_point[rows]
         if self.motion == "turntable":

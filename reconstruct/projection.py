@@ -73,11 +73,17 @@ def p2_normalize_jacobian(x, eta):
 
 # -- stage 2: radial distortion and scale ------------------------------------------------------------
 
+def _squared_norm(m: np.ndarray) -> np.ndarray:
+    """``|m|^2`` of ``(..., 2)`` vectors, ``(...)`` (two products: a sum over a length-2 axis is
+    several times slower)."""
+    return m[..., 0] * m[..., 0] + m[..., 1] * m[..., 1]
+
+
 def radial_scale(m, scale, beta, k) -> np.ndarray:
     """``a m D(beta^2 |m|^2)`` with ``D(rho) = 1 + k1 rho + k2 rho^2``; ``(..., 2)``, pixels."""
     m = np.asarray(m, dtype=float)
     k = np.asarray(k, dtype=float)
-    rho = np.asarray(beta) ** 2 * np.sum(m * m, axis=-1)
+    rho = np.asarray(beta) ** 2 * _squared_norm(m)
     D = 1.0 + k[..., 0] * rho + k[..., 1] * rho * rho
     return (np.asarray(scale) * D)[..., None] * m
 
@@ -96,18 +102,31 @@ def radial_scale_jacobian(m, scale, beta, k):
     k = np.asarray(k, dtype=float)
     scale = np.asarray(scale, dtype=float)
     beta = np.asarray(beta, dtype=float)
-    m2 = np.sum(m * m, axis=-1)
+    m2 = _squared_norm(m)
     rho = beta * beta * m2
     D = 1.0 + k[..., 0] * rho + k[..., 1] * rho * rho
     dD = k[..., 0] + 2.0 * k[..., 1] * rho
-    du_dm = (2.0 * scale * beta * beta * dD)[..., None, None] * m[..., :, None] * m[..., None, :]
+    if np.any(k):
+        du_dm = (2.0 * scale * beta * beta * dD)[..., None, None] * m[..., :, None] * m[..., None, :]
+    else:                                   # no distortion: D' = 0 and du/dm = a I
+        du_dm = np.zeros(m.shape + (2,))
     du_dm[..., 0, 0] += scale * D
     du_dm[..., 1, 1] += scale * D
     du_dscale = D[..., None] * m
     du_dbeta = (2.0 * scale * beta * m2 * dD)[..., None] * m
     am = scale[..., None] * m
-    du_dk = np.stack([am * rho[..., None], am * (rho * rho)[..., None]], axis=-1)
+    du_dk = np.empty(m.shape + (2,))
+    np.multiply(am, rho[..., None], out=du_dk[..., 0])
+    np.multiply(am, (rho * rho)[..., None], out=du_dk[..., 1])
     return du_dm, du_dscale, du_dbeta, du_dk
+
+
+def _chain_2x2(du_dm: np.ndarray, dm_dx: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """``du_dm @ dm_dx`` for ``(..., 2, 2)`` and ``(..., 2, 3)``; without distortion (``k = 0``)
+    ``du_dm`` is ``a I`` and the product is a scaling (a stacked 2x2 product costs ~4x more)."""
+    if np.any(k):
+        return du_dm @ dm_dx
+    return du_dm[..., :1, :1] * dm_dx
 
 
 # -- whole projections -------------------------------------------------------------------------------
@@ -138,7 +157,7 @@ def project_p1_jacobian(x, f, k=(0.0, 0.0)):
     """
     m = p1_normalize(x)
     du_dm, du_df, _, du_dk = radial_scale_jacobian(m, f, 1.0, k)
-    return du_dm @ p1_normalize_jacobian(x), du_df, du_dk
+    return _chain_2x2(du_dm, p1_normalize_jacobian(x), np.asarray(k)), du_df, du_dk
 
 
 def project_p2(x, s, eta, pp, k=(0.0, 0.0)) -> np.ndarray:
@@ -166,4 +185,4 @@ def project_p2_jacobian(x, s, eta, k=(0.0, 0.0)):
     dm_dx, dm_deta = p2_normalize_jacobian(x, eta)
     du_dm, du_ds, du_dbeta, du_dk = radial_scale_jacobian(m, s, eta, k)
     du_deta = du_dbeta + du_dm[..., 0] * dm_deta[..., :1] + du_dm[..., 1] * dm_deta[..., 1:]
-    return du_dm @ dm_dx, du_ds, du_deta, du_dk
+    return _chain_2x2(du_dm, dm_dx, np.asarray(k)), du_ds, du_deta, du_dk
