@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.special import ndtri
+from scipy.optimize import least_squares
+from scipy.special import ndtr, ndtri
 
 _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 # summed coverage / area of the moments ellipse: 1 for a filled ellipse (0.95 for a square); blur
@@ -48,6 +49,9 @@ _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 _ELLIPSE_FILL_RANGE = (0.5, 1.3)
 _TAIL_REACH_PX = 2.5  # another dark region's blur tail is subtracted this far from it (pixels)
 _TAIL_ZERO_PX = 1.0  # nearer than this to another dark region, a pixel is counted as not this dot's
+# largest RMS coverage residual of an accepted edge fit: on the paper rig straight edges and corners
+# fit to 0.003-0.011 (noise 0.003), a corner fitted as one edge leaves 0.027-0.17
+_EDGE_FIT_MAX_RMS = 0.02
 _MIN_BACKGROUND_PX = 10  # bright pixels needed around a blob for its background plane (3 unknowns)
 
 
@@ -219,6 +223,94 @@ def _smooth_distance_px(region: np.ndarray, scale_px: float = 1.0) -> np.ndarray
     return -scale_px * ndtri(np.clip(blurred, 1e-9, 1.0 - 1e-9))
 
 
+def _edge_coverage(edge, u, v):
+    """Coverage of a blurred dark region bounded by one straight edge, or by two (a corner of the
+    sheet; the dark region is the union of the half-planes).
+
+    ``edge = (sigma_px, amplitude, theta_1, d_1[, theta_2, d_2])``: coverage
+    ``amplitude * (1 - prod_i Phi(-s_i))`` with ``s_i = (u cos theta_i + v sin theta_i - d_i) / sigma``
+    (positive on the dark side); for one edge ``amplitude * Phi(s_1)``. The product is exact for a
+    Gaussian blur of perpendicular edges and is taken as the model for any corner angle.
+    """
+    sigma, amplitude = edge[0], edge[1]
+    bright = 1.0
+    for theta, d in zip(edge[2::2], edge[3::2]):
+        bright = bright * ndtr((d - u * np.cos(theta) - v * np.sin(theta)) / sigma)
+    return amplitude * (1.0 - bright)
+
+
+def _edge_distance_px(edge, u, v):
+    """Signed distance (pixels) to the fitted dark region of :func:`_edge_coverage`, positive on
+    the bright side (the distance to a union of half-planes is the least of the distances)."""
+    return np.min([d - u * np.cos(theta) - v * np.sin(theta)
+                   for theta, d in zip(edge[2::2], edge[3::2])], axis=0)
+
+
+def _edge_start(u, v, t_px, gu, gv, n_edges):
+    """Starting lines ``[theta_1, d_1, ...]`` from the smooth distance ``t_px`` and its gradient
+    ``(gu, gv)`` at pixels near the region's rim: one direction, or two (2-means on the normals)."""
+    normal = -np.c_[gu, gv] / np.maximum(np.hypot(gu, gv), 1e-9)[:, None]
+    centres = [normal.mean(axis=0)]
+    if n_edges == 2:
+        first = normal[np.argmin(normal @ centres[0])]
+        centres = [first, normal[np.argmin(normal @ first)]]
+        for _ in range(5):
+            near = np.argmax(normal @ np.array(centres).T, axis=1)
+            centres = [normal[near == i].mean(axis=0) if np.any(near == i) else centres[i]
+                       for i in range(2)]
+    lines = []
+    for c in centres:
+        theta = np.arctan2(c[1], c[0])
+        aligned = normal @ (np.cos(theta), np.sin(theta)) > np.cos(np.radians(10.0))
+        if aligned.sum() < 3:
+            return None
+        lines += [theta, np.median((u * np.cos(theta) + v * np.sin(theta) + t_px)[aligned])]
+    return lines
+
+
+def _fit_blurred_edge(coverage, u, v, t_px, gu, gv, max_rms=_EDGE_FIT_MAX_RMS):
+    """Fit a blurred straight edge, or failing that a blurred corner of two edges, to the pixels
+    that show one dark region alone.
+
+    Parameters
+    ----------
+    coverage : (n,) float, coverage of the pixels (the region's darkness, in this dot's contrast).
+    u, v : (n,) pixel coordinates.
+    t_px : (n,) smooth signed distance of the pixels to the region; ``gu, gv`` its gradient.
+    max_rms : float, largest RMS residual (coverage) accepted.
+
+    Returns
+    -------
+    ``edge`` of :func:`_edge_coverage`, or None when the pixels are too few or neither model fits
+    (the region is a neighbouring dot, or bent otherwise).
+    """
+    rim = np.abs(t_px) < 1.0
+    if len(coverage) < 12 or rim.sum() < 6:
+        return None
+    u_c, v_c = u.mean(), v.mean()  # fit about the pixels' mean, for conditioning
+    inside = coverage[t_px < -1.5]
+    amplitude = float(np.median(inside)) if inside.size else 1.0
+    for n_edges in (1, 2):
+        lines = _edge_start(u[rim] - u_c, v[rim] - v_c, t_px[rim], gu[rim], gv[rim], n_edges)
+        if lines is None:
+            continue
+        fit = least_squares(lambda p: _edge_coverage(p, u - u_c, v - v_c) - coverage,
+                            [0.8, amplitude] + lines, x_scale=[0.1, 0.05] + [0.05, 0.1] * n_edges,
+                            bounds=([0.2, 0.1] + [-np.inf] * 2 * n_edges,
+                                    [3.0, 3.0] + [np.inf] * 2 * n_edges))
+        if np.sqrt(np.mean(fit.fun ** 2)) <= max_rms:
+            edge = list(fit.x)
+            for i in range(2, len(edge), 2):  # back to patch coordinates
+                edge[i + 1] += u_c * np.cos(edge[i]) + v_c * np.sin(edge[i])
+            return edge
+    return None
+
+
+def _reaches_border(mask: np.ndarray) -> bool:
+    """Whether a patch's pixel mask touches the patch's border."""
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
 def _tail_subtracted_centre(coverage, uu, vv, labels, own_label, support, reach_px,
                             bandwidth_px=0.3, min_refs=3.0):
     """Centroid of a dot's coverage over ``support`` after subtracting the blur tails of the other
@@ -256,13 +348,25 @@ def _tail_subtracted_centre(coverage, uu, vv, labels, own_label, support, reach_
     for k in ids:
         nearest_other = np.min([dist[q] for q in all_ids if q != k], axis=0)
         ref = (dist[k] <= reach_px) & (nearest_other > reach_px + 1.0)
-        fill = support & (dist[k] <= reach_px)
-        w = np.exp(-0.5 * ((dist[k][fill][:, None] - dist[k][ref][None, :]) / bandwidth_px) ** 2)
-        total = w.sum(axis=1)
-        if np.any(total < min_refs):
-            return np.nan, np.nan
-        tail = (w @ coverage[ref]) / total
-        c[fill] = np.where(dist[k][fill] < _TAIL_ZERO_PX, 0.0, np.clip(c[fill] - tail, 0.0, 1.0))
+        band = ref & (dist[k] >= -reach_px)
+        edge = None
+        if _reaches_border(labels == k):  # the sheet's edge, not a neighbouring dot
+            gv_k, gu_k = np.gradient(dist[k])
+            edge = _fit_blurred_edge(coverage[band], uu[band], vv[band], dist[k][band], gu_k[band],
+                                     gv_k[band])
+        if edge is not None:  # a straight edge: its tail and distance from the fitted erf step
+            t_k = _edge_distance_px(edge, uu, vv)
+            fill = support & (t_k <= reach_px)
+            tail = _edge_coverage(edge, uu[fill], vv[fill])
+        else:  # a neighbour, or a bent edge: its tail against the smooth distance to its pixels
+            t_k = dist[k]
+            fill = support & (t_k <= reach_px)
+            w = np.exp(-0.5 * ((t_k[fill][:, None] - t_k[ref][None, :]) / bandwidth_px) ** 2)
+            total = w.sum(axis=1)
+            if np.any(total < min_refs):
+                return np.nan, np.nan
+            tail = (w @ coverage[ref]) / total
+        c[fill] = np.where(t_k[fill] < _TAIL_ZERO_PX, 0.0, np.clip(c[fill] - tail, 0.0, 1.0))
     m = c.sum()
     return float((c * uu).sum() / m), float((c * vv).sum() / m)
 

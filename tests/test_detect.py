@@ -165,3 +165,27 @@ def test_dots_beside_the_sheet_edge_keep_their_centre():
     assert abs(np.polyfit(np.arange(7), row_mean_v, 1)[0]) < 0.003
     # overall RMS below 0.015 px (measured 0.010; old 0.024; the sensor-noise part is ~0.004)
     assert np.sqrt(np.mean(np.sum(err ** 2, axis=1))) < 0.015
+
+
+def test_dots_beside_an_oblique_sheet_edge_keep_their_centre():
+    """The paper's rig turned 11.25 degrees: the sheet's edges run obliquely to the pixel axes, 2.2 px
+    beyond the outer dots (less at the corners). Against the simulator's ellipse centres the outer
+    ring of dots (24 of 49, beside an edge or a corner) is as good as the inner 25, which see no
+    edge. The smooth distance to the edge's staircase mask (the detector before the fitted erf
+    edge) left the ring at RMS 0.0148 / max 0.0308 px (inner max 0.0164); the fitted edge gives
+    RMS 0.0105 / max 0.0188 px (seed 7; seeds 8, 9 and a 78.75-degree turn: ring RMS 0.0103-0.0111,
+    max 0.017-0.022 against 0.0149-0.0161 and 0.027-0.036 before)."""
+    simulate = pytest.importorskip("turntable_sim.presets").simulate
+    # 16x16 supersampling: the preset's 4x4 adds its own 0.01-0.02 px row pattern (docs/detection.md)
+    sim = simulate("grid", "szeliski93-calib", frames=1, start_deg=11.25, image_noise=0.5, seed=7,
+                   supersample=16, image_size=(320, 240))
+    truth = np.array(sim.truth["centroids_px"][0])
+    dots = detect_dots(sim.images[0], (2, 40))
+    nearest = np.argmin(np.linalg.norm(dots.centres_uv[None] - truth[:, None], axis=2), axis=1)
+    err = np.linalg.norm(dots.centres_uv[nearest] - truth, axis=1).reshape(7, 7)
+    ring = np.r_[err[0], err[-1], err[1:-1, 0], err[1:-1, -1]]
+    # RMS bound half-way between the fitted edge's 0.0105 and the staircase distance's 0.0148 px
+    assert np.sqrt(np.mean(ring ** 2)) < 0.0125
+    # worst ring dot below 0.025 px (measured 0.0188; 0.0308 before); the inner dots' worst is
+    # 0.0164, the sensor noise and the renderer's pixel aliasing (docs/detection.md)
+    assert ring.max() < 0.025
