@@ -132,7 +132,8 @@ class Linearization:
     cost : float, ``0.5 sum_used rho(|r_k|^2)``.
     rt : (k, N) corrected residuals (zero for unused observations).
     Jt : (k, pt + ft + gt, N) corrected tangent Jacobian rows w.r.t. the observation's point (A),
-        frame (B) and the active globals (C); ``At``, ``Bt``, ``Ct`` are views of it.
+        frame (B) and the active globals (C); ``At``, ``Bt``, ``Ct`` are views of it. A work array
+        of the :class:`Structure`: the next :func:`linearize` with the same structure overwrites it.
     V : (n_points, pt, pt); g_p : (n_points, pt); U : (n_c, n_c); g_c : (n_c,);
     W_fp : (n_pairs, ft, pt); W_gp : (n_points, gt, pt).
     W_dense : ``W^T`` per point, ``(n_points, pt, n_c)`` (:func:`dense_w`), built on first use.
@@ -210,7 +211,7 @@ def linearize(problem: LeastSquaresProblem, st: Structure, x: Params, ev: Evalua
     n, k = ev.residuals.shape
     pt = lay.pt if lay.points_solved else 0
     ft = lay.ft if lay.n_frames else 0
-    Jt = np.empty((k, pt + ft + lay.gt, n))
+    Jt = st.buffer("Jt", (k, pt + ft + lay.gt, n))
     if pt:
         Jt[:, :pt] = lay.point.to_tangent(ev.J_point, x.points[st.ipoint]).transpose(1, 2, 0)
         if not lay.point.all_active:

@@ -28,9 +28,11 @@ from reconstruct.problem import Evaluation, LeastSquaresProblem, Params
 
 
 def finite(ev: Evaluation, used: np.ndarray) -> bool:
-    """Whether the residuals and Jacobians of the used observations are all finite."""
+    """Whether the residuals and Jacobians of the used observations are all finite (an array is
+    when its sum is: NaN and inf propagate; only an overflowing sum needs the elementwise test)."""
     for a in (ev.residuals, ev.J_point, ev.J_frame, ev.J_global):
-        if a is not None and not np.isfinite(a).all() and not np.isfinite(a[used]).all():
+        if (a is not None and not np.isfinite(a.sum()) and not np.isfinite(a).all()
+                and not np.isfinite(a[used]).all()):
             return False
     return True
 
