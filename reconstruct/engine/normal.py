@@ -106,13 +106,25 @@ class Structure:
             self.pair_indptr = np.searchsorted(self.pair_frame, np.arange(lay.n_frames + 1))
             self.by_pair = Segments(self.pair_of_obs, uniq.size)
 
-    def buffer(self, name: str, shape: tuple) -> np.ndarray:
+    def buffer(self, name: str, shape: tuple, zeros: bool = False) -> np.ndarray:
         """A work array kept for the whole solve (fresh 100-MB arrays every iteration cost page
-        faults at a million observations)."""
+        faults at a million observations); ``zeros``: a new one starts zeroed, so entries that
+        are never written stay zero."""
         buf = self._buffers.get(name)
         if buf is None or buf.shape != shape:
-            buf = self._buffers[name] = np.empty(shape)
+            buf = self._buffers[name] = np.zeros(shape) if zeros else np.empty(shape)
         return buf
+
+    def w_positions(self) -> np.ndarray:
+        """Flat positions of the ``W_fp`` entries ``(n_pairs, ft, pt)`` in the dense
+        ``(n_points, pt, n_c)`` ``W`` of :func:`dense_w`, computed once."""
+        pos = self._buffers.get("w_positions")
+        if pos is None:
+            lay = self.layout
+            row = self.pair_point[:, None, None] * lay.pt + np.arange(lay.pt)[None, None, :]
+            col = (self.pair_frame[:, None] * lay.ft + np.arange(lay.ft))[:, :, None]
+            pos = self._buffers["w_positions"] = (row * lay.n_c + col).ravel()
+        return pos
 
     def bsr(self, blocks: np.ndarray) -> sp.bsr_matrix:
         """Frames x points block matrix with one ``(ft, pt)`` block per (frame, point) pair."""
@@ -295,12 +307,12 @@ class Step:
 def dense_w(lin: Linearization, st: Structure) -> np.ndarray:
     """``W^T`` per point as a dense ``(n_points, pt, n_c)`` array (frames' columns first, then the
     globals'): ``W[i] = W_i^T``, so the reduced system's products are single matrix products over
-    ``(n_points * pt, n_c)`` without a transposing copy."""
+    ``(n_points * pt, n_c)`` without a transposing copy. A work array of the :class:`Structure`,
+    overwritten by the next call."""
     lay = st.layout
-    W = np.zeros((lay.n_points, lay.pt, lay.n_c))
-    if lay.n_frames:
-        cols = st.pair_frame[:, None] * lay.ft + np.arange(lay.ft)               # (n_pairs, ft)
-        W[st.pair_point[:, None], :, cols] = lin.W_fp      # (frame, point) pairs are distinct
+    W = st.buffer("W", (lay.n_points, lay.pt, lay.n_c), zeros=True)   # only the pairs' entries
+    if lay.n_frames:                                                   # and the globals' change
+        W.reshape(-1)[st.w_positions()] = lin.W_fp.ravel()
     W[:, :, lay.nfft:] = lin.W_gp.transpose(0, 2, 1)
     return W
 
