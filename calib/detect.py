@@ -20,7 +20,8 @@ Pipeline (Szeliski & Kang 1993, section 7, plus a sub-pixel stage):
    ``clip((b - I) / (kappa b), 0, 1)`` with ``b`` the background plane and ``kappa`` the blob's
    contrast; a multiplicative illumination change cancels in this ratio. The centre is the
    coverage-weighted centroid over the blob dilated by a blur margin, with the blur tails of other
-   dark regions (neighbours, the sheet's edge) within reach measured beside the dot and subtracted;
+   dark regions (neighbours, the sheet's edge) within reach measured beside the dot and subtracted
+   (the sheet's edge as a fitted blurred straight edge or corner);
    the area is the summed coverage and the ellipse comes from the coverage's second moments, both
    over that support split Voronoi-wise from the other dark regions.
 
@@ -316,17 +317,23 @@ def _tail_subtracted_centre(coverage, uu, vv, labels, own_label, support, reach_
     """Centroid of a dot's coverage over ``support`` after subtracting the blur tails of the other
     dark regions (a neighbour, the sheet's edge) that reach into it.
 
-    Each other region's darkness is a function of the signed distance ``t`` to it (exact for a
-    straight edge, nearly so for a neighbour): it is measured as a Gaussian-kernel average of
-    ``coverage`` against ``t`` over reference pixels within ``reach_px`` of that region and farther
-    than ``reach_px + 1`` from every other dark region (this dot included), and subtracted where
-    ``t <= reach_px``; pixels with ``t < _TAIL_ZERO_PX`` (on the other region's rim, where its
-    darkness changes fastest and this dot's tail is spent) are set to 0. Cutting the support at
-    the other region instead (the Voronoi split) keeps this dot's own tail on the far side only and
-    part of the region's tail in: 0.04 px on the paper's rig, where the sheet's edge is 2.2 px
-    beyond the outer dots (docs/detection.md). NaN when, for some pixel to be corrected, fewer than
-    ``min_refs`` reference pixels (kernel weight) show that region's tail alone (a dot in a corner
-    of the sheet, or hemmed in by neighbours).
+    Reference pixels show another region alone: within ``reach_px`` of it and farther than
+    ``reach_px + 1`` from every other dark region (this dot included). A region that reaches the
+    patch's border (the sheet's edge) is fitted there with a blurred straight edge, or a blurred
+    corner of two (:func:`_fit_blurred_edge`), whose coverage and distance ``t`` are then known
+    at sub-pixel precision inside the dot's support. Otherwise (a neighbouring dot, or an edge
+    neither model fits) its darkness is taken as a function of the smooth signed distance ``t``
+    to its pixels (exact for a straight edge along a pixel axis, nearly so for a neighbour),
+    measured as a Gaussian-kernel average of ``coverage`` against ``t`` over the reference pixels;
+    on the paper's rig that left 0.02-0.03 px on dots beside an edge at 5-15 degrees to the pixel
+    axes and at the sheet's corners, which the fitted edge removes (docs/detection.md). The tail
+    is subtracted where ``t <= reach_px``; pixels with ``t < _TAIL_ZERO_PX`` (on the other
+    region's rim, where its darkness changes fastest and this dot's tail is spent) are set to 0.
+    Cutting the support at the other region instead (the Voronoi split) keeps this dot's own tail
+    on the far side only and part of the region's tail in: 0.04 px on the paper's rig, where the
+    sheet's edge is 2.2 px beyond the outer dots. NaN when, for some pixel to be corrected by the
+    kernel average, fewer than ``min_refs`` reference pixels (kernel weight) show that region's
+    tail alone (a dot hemmed in by neighbours).
 
     Parameters
     ----------

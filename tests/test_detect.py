@@ -146,8 +146,10 @@ def test_dots_beside_the_sheet_edge_keep_their_centre():
     dots (9.5 mm margin, foreshortened to 0.47), inside their blur tail. Centres against the
     simulator's ellipse centres, per grid row (rows run along u here, so the row mean of the
     v-error is the row-dependent part). The old Voronoi-cut centroid: outer rows -0.048 / +0.036 px,
-    a trend of 0.009 px per row, RMS 0.024 px; with the tails subtracted: -0.007 / -0.009 px,
-    0.0001 px per row, RMS 0.010 px (seed 7; seeds 8 and 9 within 0.001 px of these)."""
+    a trend of 0.009 px per row, RMS 0.024 px; with the tails against the smooth distance to the
+    edge's pixels: -0.007 / -0.009 px, 0.0001 px per row, RMS 0.010 px; with the fitted edge:
+    +0.005 / -0.004 px, -0.0006 px per row, RMS 0.0085 px (seed 7; seeds 8 and 9: outer rows
+    within 0.0014 px, trend within 0.0004, RMS within 0.0004)."""
     simulate = pytest.importorskip("turntable_sim.presets").simulate
     # 16x16 supersampling: the preset's 4x4 adds its own 0.01-0.02 px row pattern (docs/detection.md)
     sim = simulate("grid", "szeliski93-calib", frames=1, image_noise=0.5, seed=7, supersample=16,
@@ -158,12 +160,12 @@ def test_dots_beside_the_sheet_edge_keep_their_centre():
     err = dots.centres_uv[nearest] - truth
     assert np.max(np.linalg.norm(err, axis=1)) < 0.1  # every dot matched (a miss would be pixels off)
     row_mean_v = err.reshape(7, 7, 2)[..., 1].mean(axis=1)
-    # outer rows within 0.02 px (measured 0.007 / 0.009; the old centroid 0.048 / 0.036)
+    # outer rows within 0.02 px (measured 0.005 / 0.004; the Voronoi-cut centroid 0.048 / 0.036)
     assert np.all(np.abs(row_mean_v[[0, 6]]) < 0.02)
     # no trend across the rows, which is what couples into the tilt: |slope| < 0.003 px per row
-    # (measured 0.0001; the old centroid 0.009)
+    # (measured 0.0006; the Voronoi-cut centroid 0.009)
     assert abs(np.polyfit(np.arange(7), row_mean_v, 1)[0]) < 0.003
-    # overall RMS below 0.015 px (measured 0.010; old 0.024; the sensor-noise part is ~0.004)
+    # overall RMS below 0.015 px (measured 0.0085; Voronoi cut 0.024; the sensor-noise part is ~0.004)
     assert np.sqrt(np.mean(np.sum(err ** 2, axis=1))) < 0.015
 
 
