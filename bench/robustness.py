@@ -143,8 +143,8 @@ def predicted_rms(res, truth: dict, noise_px: float) -> float:
 
 # -- runs -------------------------------------------------------------------------------------------------
 
-def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: bool = True,
-             loss: str = "none") -> dict:
+def scan_case(scene: dict, seed: int, outliers: float = 0.0):
+    """The simulated sphere scan of ``scene``: ``(tracks, camera (the truth), sim)``."""
     sim = simulate("object", "szeliski93-sphere", tracks_only=True, seed=seed, size=SPHERE_SIZE,
                    points=SPHERE_POINTS, visibility="normal", noise=scene["noise_px"],
                    dropout=scene["dropout"], outliers=outliers, **rig_overrides(scene))
@@ -154,8 +154,20 @@ def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: b
     K = np.array(T["K"])
     camera = Camera(K[0, 0], (K[0, 2], K[1, 2]), tuple(T["q_cam_table"]), tuple(T["t"]),
                     image_size=(WIDTH, HEIGHT), source="truth")
-    options = SfmOptions(mode=mode, sigma_px=max(scene["noise_px"], 0.05),
-                         reject_sigma=3.0 if reject else None, loss=loss)
+    return tracks, camera, sim
+
+
+def scan_options(scene: dict, mode: str, reject: bool = True, loss: str = "none") -> SfmOptions:
+    """The options of a sweep's scan: the scene's noise as the stated sigma (floored at 0.05 px)."""
+    return SfmOptions(mode=mode, sigma_px=max(scene["noise_px"], 0.05),
+                      reject_sigma=3.0 if reject else None, loss=loss)
+
+
+def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: bool = True,
+             loss: str = "none") -> dict:
+    tracks, camera, sim = scan_case(scene, seed, outliers)
+    T = sim.truth
+    options = scan_options(scene, mode, reject, loss)
     res = reconstruct(tracks, camera, options, truth_points=np.asarray(T["points"], float))
     reflections = [s["reflection"] for s in res.stages if s.get("reflection")]
     out = {"status": res.status, "message": res.message[:200], "usable": res.usable,

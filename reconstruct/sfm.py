@@ -29,7 +29,8 @@
   per-iteration history with the 3D error against the truth when given.
 * **Uncertainty**: the covariance of the final solve at the noise the residuals show gives the
   points' median standard deviation (``point_sigma``, the ``uncertain`` status) and a standard
-  deviation of every reported angle and global (``sigma``, :func:`scan_sigmas`).
+  deviation of every reported angle and global (``sigma``, :func:`scan_sigmas`; None for one the
+  gauge sets, :func:`gauge_reasons`).
 * **Camera estimated** (``refine_camera``): a negative focal length is mapped to its exact
   mirror twin (:func:`camera_in_front`) and the solution is turned about the axis to the
   ``R_cam_table = Rx(tilt)`` convention (:func:`turn_to_convention`).
@@ -48,7 +49,7 @@ from tqdm import tqdm
 
 from reconstruct.align import align_affine, align_projective, align_similarity
 from reconstruct.engine import Result, SolveOptions, solve
-from reconstruct.engine.api import robust_sigma
+from reconstruct.engine.api import REJECTION_SIGMA_FLOOR, robust_sigma
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.loss import LOSSES, correction
 from reconstruct.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
@@ -421,7 +422,8 @@ class SfmResult:
             "rms_px": self.rms_px, "median_error_px": self.median_error_px(),
             "point_sigma": _plain(self.point_sigma), "size": _plain(self.size),
             "sigma": None if self.sigma is None else dict(
-                {k: (_plain(v) if np.isscalar(v) else [_plain(x) for x in v]) for k, v in self.sigma.items()},
+                {k: (v if v is None or isinstance(v, dict) else _plain(v) if np.isscalar(v)
+                     else [_plain(x) for x in v]) for k, v in self.sigma.items()},
                 angles_deg=self.per_frame_id(self.sigma["angles_deg"])),
             "observations": int(m.n_observations), "rejected": int(self.rejected.sum()),
             "tracks_with_rejections": int(len(set(self.track_ids[m.ipoint[self.rejected]]))),
@@ -969,14 +971,25 @@ def fitted_noise(model: TurntableModel, params: Params, rejected: np.ndarray) ->
 
 def common_cost(model: TurntableModel, a, b, options: SolveOptions) -> tuple[float, float]:
     """The engine's cost ``0.5 sum rho(|r|^2)`` (``options.loss``) of engine results ``a`` and ``b``
-    over the observations neither rejected (the costs the engine reports are over each branch's
-    own kept observations, so a branch that rejected more would look better)."""
-    used = ~(a.rejected | b.rejected)
-    out = []
-    for res in (a, b):
-        r = model.evaluate(res.params, jacobians=False).residuals[used]
-        out.append(float(np.sum(correction(options.loss, options.loss_scale, r)[0])))
-    return out[0], out[1]
+    over the same observations.
+
+    Without ``options.reject_sigma``: over the observations neither rejected. With it: over every
+    observation, each whitened residual shortened to at most ``reject_sigma`` times the smaller
+    :func:`robust_sigma` of the two (floored like the engine's pass): the truncated quadratic the
+    3-sigma pass stands for, so an observation only one branch rejected counts against that branch
+    at the threshold. Compared over only the observations neither rejected, a branch that rejected
+    the observations contradicting it looked better (measured: a depth-reversed free-motion solve,
+    30 % of the size off, kept over the right one with 3 more observations rejected)."""
+    res = [model.evaluate(x.params, jacobians=False).residuals for x in (a, b)]
+    if options.reject_sigma is None:
+        used = ~(a.rejected | b.rejected)
+        res = [r[used] for r in res]
+    else:
+        norms = [np.sqrt(np.einsum("nk,nk->n", r, r)) for r in res]
+        sigma = max(min(robust_sigma(n, model.residual_dim) for n in norms), REJECTION_SIGMA_FLOOR)
+        cap = options.reject_sigma * sigma
+        res = [r * np.minimum(1.0, cap / np.maximum(n, 1e-300))[:, None] for r, n in zip(res, norms)]
+    return tuple(float(np.sum(correction(options.loss, options.loss_scale, r)[0])) for r in res)
 
 
 def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, options: SolveOptions) -> dict:
@@ -984,8 +997,9 @@ def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, op
 
     A branch with every observation in front of the camera beats one with observations behind it
     (a scene behind the camera is no solution, however well it fits). Otherwise the reflection is
-    kept when its cost over the observations both branches kept is lower by more than ``1e-3`` of
-    the direct cost (and ``1e-8`` per observation: at zero noise both are rounding).
+    kept when its :func:`common_cost` (the same observations for both, with ``options.reject_sigma``
+    what a branch rejected counted at the threshold) is lower by more than ``1e-3`` of the direct
+    cost (and ``1e-8`` per observation: at zero noise both are rounding).
 
     Returns
     -------
@@ -1063,7 +1077,8 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
             if probe.usable:
                 direct = run(probe.params, iterations, reject)
                 flipped = run(reflect_in_depth(model, probe.params), iterations, reject)
-                verdict = reflection_verdict(model, direct, flipped, metrics, options.solve_options())
+                verdict = reflection_verdict(model, direct, flipped, metrics,
+                                             options.solve_options(reject_sigma=reject))
                 reflected = verdict["reflected"]
                 res, other = (flipped, direct) if reflected else (direct, flipped)
                 verdict["discarded_iterations"] = int(other.iterations)
@@ -1115,23 +1130,49 @@ def point_sigma_median(result: Result, sigma: float) -> float:
     return float(np.sqrt(np.median(trace)) * sigma)
 
 
+#: why a quantity of turntable SfM with the camera estimated has no standard deviation: its value
+#: is set by the gauge (:func:`reconstruct.model.recommended_masks` holds point 0 and ``c``), not
+#: by the data, so a sigma of it would measure the gauge's choice
+CAMERA_GAUGE_REASONS = {
+    "distance": "the overall scale is a gauge (the points, c and t scaled together, s and eta "
+                "inversely, leave every image unchanged) and so is a shift along the axis; the "
+                "value is in the unit that point 0 fixes",
+    "t_cam_table": "scale and shift along the axis are gauges (see distance)",
+    "c": "the object origin is a gauge: c is held at its start, not estimated",
+}
+
+
+def gauge_reasons(model: TurntableModel) -> dict:
+    """``{quantity: why}`` for scan.json quantities whose value is a gauge choice of ``model``'s
+    masks: :data:`CAMERA_GAUGE_REASONS` for turntable motion with the camera pose estimated (any of
+    ``t``/``t_xy``, ``eta`` active), else none (a known camera fixes the scale; free motion holds
+    frame 0 at the given camera, whose ``t_cam_table``, ``distance`` and ``c`` are then fixed, 0)."""
+    if model.motion != "turntable":
+        return {}
+    names = ("t",) if model.projection == "p1" else ("t_xy", "eta")
+    pose = any(model.global_active[model.block(b)[1]].any() for b in names)
+    return dict(CAMERA_GAUGE_REASONS) if pose else {}
+
+
 def scan_sigmas(model: TurntableModel, params: Params, result: Result, sigma: float) -> dict | None:
     """Standard deviations of scan.json's quantities from ``result``'s covariance at the noise
     ``sigma`` (:func:`fitted_noise`), by the delta method (:func:`reconstruct.uncertainty.
     derived_sigmas`); 0 where a quantity is fixed (the gauge frame's angle, a known camera's globals),
-    None without a covariance.
+    None for a quantity the gauge sets (:func:`gauge_reasons`) and without a covariance.
 
     Returns
     -------
     dict: ``angles_deg (n_frames,)`` per model frame (free motion: of the angle about the mean axis,
     :meth:`SfmResult.angles_deg`), ``f_px``, ``pp (2,)``, ``k (2,)``, ``c (3,)``, ``t_cam_table (3,)``,
-    ``tilt_deg``, ``distance``.
+    ``tilt_deg``, ``distance``; ``gauge``: ``{quantity: why}`` for those set to None.
     """
     if not result.usable or result.covariance is None:
         return None
     d = derived_sigmas(model, params, result, sigma)
     out = {"f_px": d["f_px"], "pp": [d["cx"], d["cy"]], "k": d["dist"][:2], "c": d["c"],
            "t_cam_table": d["t"], "tilt_deg": d["tilt_deg"], "distance": d["distance"]}
+    out["gauge"] = gauge_reasons(model)
+    out.update(dict.fromkeys(out["gauge"]))
     if model.motion == "turntable":
         out["angles_deg"] = d["angles_deg"]
         return out

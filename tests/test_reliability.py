@@ -101,6 +101,17 @@ def test_depth_check_prefers_the_front_and_regrows_an_undecided_first_window(wor
     assert out["outcome"] == "ok", out
 
 
+def test_a_depth_branch_that_rejects_the_observations_against_it_does_not_win():
+    """Free motion, the sphere ~90 px across (distance 1000), 8 frames over 32 deg, 0.5 px, seed 9:
+    the depth-reversed branch's 3-sigma pass rejected 3 observations the right branch fits (at
+    2.3-2.5 sigma); compared over the observations neither rejected it looked 9.7 in chi-square
+    better and was kept, 32 units off on a sphere of 100 with status ok. Each branch now pays the
+    threshold for what it rejected: the gap is 7.5, within AMBIGUOUS_CHI2, and the result says so."""
+    scene = _scene("free", distance=1000.0, total_deg=32.0, noise_px=0.5, dropout=0.0)
+    out = robustness.run_scene(scene, 9)
+    assert out["outcome"] in ("ok", "refused"), out
+
+
 def test_the_scan_prediction_matches_the_scatter():
     """The Cramér-Rao prediction the sweep judges by is itself right: over 6 seeded draws of one
     turntable scene the RMS of the 3D error is close to the predicted one."""
@@ -111,6 +122,26 @@ def test_the_scan_prediction_matches_the_scatter():
     # 6 draws of an RMS over ~150 point coordinates after alignment: the ratio scatters by ~10 %;
     # 0.6 .. 1.5 still catches a prediction off by a factor of 2 (e.g. a missing sigma scaling)
     assert 0.6 < err / pred < 1.5, (err, pred)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_free_motion_stops_at_the_minimum_a_start_at_the_truth_finds(seed):
+    """From the flat start the free-motion solve (depth probe, reflection, 3-sigma rejection) ends
+    at the cost a polish started at the true points and motion ends at: its error is that of the
+    estimator, not of stopping early or of another basin (measured over 230 draws of the 8-frame 4
+    deg sphere: the largest gap 1.5e-6 of the cost)."""
+    from reconstruct.sfm import reconstruct
+    scene = _scene("free", total_deg=32.0, noise_px=0.5, dropout=0.0)
+    tracks, camera, sim = robustness.scan_case(scene, seed)
+    options = robustness.scan_options(scene, "free")
+    res = reconstruct(tracks, camera, options)
+    polish = reconstruct(tracks, camera, options, start=robustness.truth_params(res, sim.truth))
+    assert res.usable and polish.usable, (res.message, polish.message)
+    costs = [0.5 * np.sum(r.model.evaluate(r.params, jacobians=False).residuals[~r.rejected] ** 2)
+             for r in (res, polish)]
+    # 1e-5 of the cost (ten function tolerances) is a chi-square gap of 2e-5 * ~kN/2 ~ 0.02 at the
+    # stated noise: a solve stopped a noise-sized distance short, or in another minimum, is ~1 or more
+    assert abs(costs[0] - costs[1]) < 1e-5 * costs[1], costs
 
 
 def test_ten_percent_track_outliers_are_rejected():

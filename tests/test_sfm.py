@@ -103,6 +103,13 @@ def test_refined_camera_from_a_rough_guess():
     assert err3d(res, P) < 1.0     # 1 % of the diameter
     # 0.25 deg: the worst frame (few points left at 0.3 px) was measured 0.13 deg off
     np.testing.assert_allclose(res.angles_deg(), T["angles_deg"], atol=0.25)
+    # the scale, the shift along the axis and the object origin are gauges here: distance,
+    # t_cam_table and c have no standard deviation (null, with the reason); f and tilt, which no
+    # gauge move changes, have one
+    sig = j["sigma"]
+    assert sig["distance"] is None and sig["t_cam_table"] is None and sig["c"] is None
+    assert set(sig["gauge"]) == {"distance", "t_cam_table", "c"} and "scale" in sig["gauge"]["distance"]
+    assert sig["f_px"] > 0 and sig["tilt_deg"] > 0
 
 
 def test_outliers_are_rejected_and_dropouts_tolerated():
@@ -201,7 +208,7 @@ def test_scan_json_has_angles_for_every_frame_id_and_points_by_track():
     sig = j["sigma"]
     assert len(sig["angles_deg"]) == 8 and sig["angles_deg"][3] is None and sig["angles_deg"][0] == 0.0
     assert all(s > 0 for s in sig["angles_deg"][1:] if s is not None)
-    assert sig["f_px"] == sig["tilt_deg"] == sig["distance"] == 0.0
+    assert sig["f_px"] == sig["tilt_deg"] == sig["distance"] == 0.0 and sig["gauge"] == {}
     obs = res.observations()
     assert obs["uv_observed"].shape == obs["uv_predicted"].shape == (res.model.n_observations, 2)
 
@@ -222,6 +229,34 @@ def test_angle_sigmas_predict_the_angle_errors_over_noise_draws():
     # share its points, so they are not counted as independent): 13 %, three of which is 39 %
     # (measured 0.98)
     assert 0.61 < ratio < 1.39, ratio
+
+
+def test_free_motion_rotation_errors_follow_the_covariance_over_noise_draws():
+    # free motion, camera known, 8 frames of 4 deg at 0.5 px. The error of frame j's rotation in the
+    # engine's tangent coordinates (R_hat = Exp(2 e_j) R_true; frame 0 is the gauge, held at the
+    # truth) against the covariance of the solve at the fitted noise: e^T C^-1 e over the 21
+    # rotation components is chi-square with 21 dof per draw when the solve is efficient and the
+    # covariance honest. Whitening uses every mode, where the RMS angle error of 30 draws hangs on
+    # one weak mode (one dof per draw: seeds 0-29 gave 1.36x by chance, 200 more draws 0.99x)
+    from reconstruct.rotations import quat_from_matrix, quat_to_matrix, rz
+    from reconstruct.sfm import _rotvecs, covariance_solve, fitted_noise
+    d2 = []
+    for seed in range(12):
+        tracks, camera, T, _, _ = sim_case(seed=seed, noise=0.5, step_deg=4.0)
+        res = reconstruct(tracks, camera, SfmOptions(mode="free", reject_sigma=None))
+        assert res.usable, res.message
+        m, p = res.model, res.params
+        cov = covariance_solve(m, p, "schur")
+        rows = {tuple(e): i for i, e in enumerate(cov.covariance.index)}
+        pick = [rows[("frame", "q_j", j, a)] for j in range(1, m.n_frames) for a in range(3)]
+        C = cov.covariance.matrix[np.ix_(pick, pick)] * fitted_noise(m, p, res.rejected) ** 2
+        R_true = rz(np.radians(np.asarray(T["angles_deg"], float)[res.frame_ids]))
+        R_err = quat_to_matrix(m.value(p, "q_j")) @ np.transpose(R_true, (0, 2, 1))
+        e = (_rotvecs(quat_from_matrix(R_err)) / 2)[1:].ravel()
+        d2.append(e @ np.linalg.solve(C, e))
+    # 12 draws x 21 dof: the mean of chi-square/dof has sd sqrt(2 / 252) = 0.089; 3 sd either side
+    # (measured 1.16 on these seeds, 0.93 on seeds 60-71, 0.97 over seeds 60-119)
+    assert 0.73 < np.mean(d2) / 21 < 1.27, np.mean(d2) / 21
 
 
 def test_free_motion_angle_gradient_is_the_central_difference():
