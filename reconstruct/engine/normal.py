@@ -63,7 +63,7 @@ class Segments:
         return out
 
 
-#: ``W`` (frames + globals x points) is held dense, ``(n_points, n_c, pt)``, up to this many entries
+#: ``W`` (frames + globals x points) is held dense, ``(n_points, pt, n_c)``, up to this many entries
 #: (80 MB): a turntable with 36 one-angle frames and 55k points needs 7e6. Beyond it (many cameras,
 #: as in BAL) the frame part stays a block-sparse BSR matrix.
 DENSE_W_MAX_ENTRIES = 10_000_000
@@ -310,8 +310,9 @@ def dense_w(lin: Linearization, st: Structure) -> np.ndarray:
     ``(n_points * pt, n_c)`` without a transposing copy. A work array of the :class:`Structure`,
     overwritten by the next call."""
     lay = st.layout
-    W = st.buffer("W", (lay.n_points, lay.pt, lay.n_c), zeros=True)   # only the pairs' entries
-    if lay.n_frames:                                                   # and the globals' change
+    # zeroed once: every call writes the same entries (the (frame, point) pairs and the globals)
+    W = st.buffer("W", (lay.n_points, lay.pt, lay.n_c), zeros=True)
+    if lay.n_frames:
         W.reshape(-1)[st.w_positions()] = lin.W_fp.ravel()
     W[:, :, lay.nfft:] = lin.W_gp.transpose(0, 2, 1)
     return W
