@@ -88,6 +88,14 @@ def iterations_to(histories, key, fraction=0.05):
     return float(np.median(its))
 
 
+def accepted_steps(history) -> int:
+    """LM steps that lowered the cost and were taken, over all stages of one run: entries whose
+    iteration number advanced and that the engine marks ``accepted`` (a continuation's first entry
+    repeats its start and is not counted)."""
+    return sum(1 for prev, e in zip(history, history[1:])
+               if e["iteration"] > prev["iteration"] and e["accepted"])
+
+
 def sweep(args):
     """Noise at 1° (figure 9b), steps at 0.5 px (figure 10a, beside the Cramér-Rao bound) and
     frame counts at 1° and 0.5 px (figure 10b), for free and turntable motion."""
@@ -109,18 +117,19 @@ def sweep(args):
 
 def table(cases) -> str:
     rows = ["| motion | σ px | Δθ | N | 3D RMS after similarity | Cramér–Rao bound | final RMS px | "
-            "iterations (median; to 5 % of final 3D error) | usable |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "iterations (median; to 5 % of final 3D error) | accepted steps (median) | usable |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (mode, sigma, step, frames), runs in cases.items():
         err = np.sqrt(np.mean([r[1]["err3d"]["similarity"] ** 2 for r in runs]))
         rms = np.mean([r[1]["rms_px"] for r in runs])
         its = np.median([r[1]["iterations"] for r in runs])
         to5 = iterations_to([r[0] for r in runs], "err3d_similarity")
+        accepted = np.median([accepted_steps(r[0]) for r in runs])
         crb = CRB.get((mode, sigma), {}).get(int(step)) if frames == 8 else None
         flagged = sorted({r[1]["status"] for r in runs} - {"ok"})
         usable = sum(r[1]["usable"] for r in runs)
         rows.append(f"| {mode} | {sigma:g} | {step:g}° | {frames} | {err:.3g} | "
-                    f"{'' if crb is None else crb} | {rms:.3g} | {its:g} ({to5:g}) | {usable}/{len(runs)}"
+                    f"{'' if crb is None else crb} | {rms:.3g} | {its:g} ({to5:g}) | {accepted:g} | {usable}/{len(runs)}"
                     + (f" ({', '.join(flagged)})" if flagged else "") + " |")
     return "\n".join(rows)
 
