@@ -110,6 +110,22 @@ def test_refined_camera_from_a_rough_guess():
     assert sig["distance"] is None and sig["t_cam_table"] is None and sig["c"] is None
     assert set(sig["gauge"]) == {"distance", "t_cam_table", "c"} and "scale" in sig["gauge"]["distance"]
     assert sig["f_px"] > 0 and sig["tilt_deg"] > 0
+    # why: with another point holding the gauge, the delta method gives f and tilt the same sigma
+    # but the distance another (measured 12.1 with the solve's point, 14.9 with point 10, on 1085)
+    from reconstruct.sfm import covariance_solve, fitted_noise
+    from reconstruct.uncertainty import derived_sigmas
+    m, p = res.model, res.params
+    noise = fitted_noise(m, p, res.rejected)
+    by_gauge = []
+    for k in (np.flatnonzero(~m.point_active.all(axis=1))[0], 10):
+        m.point_active = np.ones_like(m.point_active)
+        m.point_active[k] = False
+        by_gauge.append(derived_sigmas(m, p, covariance_solve(m, p, "schur"), noise))
+    a, b = by_gauge
+    # 1e-6: one first-order quantity computed through two covariances (measured 1.5e-14 apart)
+    assert a["f_px"] == pytest.approx(b["f_px"], rel=1e-6)
+    assert a["tilt_deg"] == pytest.approx(b["tilt_deg"], rel=1e-6)
+    assert abs(a["distance"] / b["distance"] - 1) > 0.1
 
 
 def test_outliers_are_rejected_and_dropouts_tolerated():
