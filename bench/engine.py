@@ -140,19 +140,28 @@ def run_one(solver: str, n_obs: int) -> dict:
     return out
 
 
-def run_isolated(solver: str, n_obs: int, repeats: int) -> dict:
-    """Best (least CPU time) of ``repeats`` runs, each in a fresh process: on a shared machine the
-    minimum is the least disturbed measurement."""
-    best = None
+def run_isolated(solver: str, n_obs: int) -> dict:
+    """One run in a fresh process (so that its peak resident memory is its own)."""
+    proc = subprocess.run([sys.executable, __file__, "--one", solver, str(n_obs)], capture_output=True,
+                          text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{solver} at {n_obs}: {proc.stderr.strip().splitlines()[-1:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_interleaved(solvers: list[str], n_obs: int, repeats: int) -> dict[str, dict]:
+    """Best (least CPU time) of ``repeats`` runs per solver, the solvers taking turns: on a shared
+    machine the minimum is the least disturbed measurement, and turns expose every solver to the
+    same spells of load (three runs of one solver, then three of the other, once gave ratios
+    from 1.29 to 1.61 at 250k on the same code)."""
+    best = {}
     for _ in range(repeats):
-        proc = subprocess.run([sys.executable, __file__, "--one", solver, str(n_obs)], capture_output=True,
-                              text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{solver} at {n_obs}: {proc.stderr.strip().splitlines()[-1:]}")
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
-        if best is None or r["seconds"] < best["seconds"]:
-            best = r
-    best["repeats"] = repeats
+        for solver in solvers:
+            r = run_isolated(solver, n_obs)
+            if solver not in best or r["seconds"] < best[solver]["seconds"]:
+                best[solver] = r
+    for r in best.values():
+        r["repeats"] = repeats
     return best
 
 
@@ -198,7 +207,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--no-write", action="store_true", help="print only, do not update docs/benchmarks.md")
-    ap.add_argument("--repeats", type=int, default=3, help="runs per (solver, size) below 1M, best kept")
+    ap.add_argument("--repeats", type=int, default=5, help="runs per (solver, size) below 1M, best kept")
     ap.add_argument("--one", nargs=2, metavar=("SOLVER", "N"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
@@ -206,14 +215,14 @@ def main(argv=None) -> int:
         return 0
     rows = []
     for n in args.sizes:
-        for solver in ("schur", "ceres", "scipy"):
-            if solver == "ceres" and n > CERES_MAX:
-                continue
-            try:
-                r = run_isolated(solver, n, args.repeats if n < 1_000_000 else 1)
-            except RuntimeError as err:
-                print(f"bench/engine.py: {err}", file=sys.stderr)
-                return 1
+        solvers = [s for s in ("schur", "ceres", "scipy") if s != "ceres" or n <= CERES_MAX]
+        try:
+            best = run_interleaved(solvers, n, args.repeats if n < 1_000_000 else 1)
+        except RuntimeError as err:
+            print(f"bench/engine.py: {err}", file=sys.stderr)
+            return 1
+        for solver in solvers:
+            r = best[solver]
             r["n_target"] = n
             rows.append(r)
             print(f"{solver:6s} N={r['n_obs']:>9,} {r['seconds'] / max(r['iterations'], 1):8.3f} CPU s/it "
@@ -231,7 +240,7 @@ def main(argv=None) -> int:
                       f"{ITERATIONS['ceres']} ceres / {ITERATIONS['scipy']} SciPy iterations from a perturbed "
                       "start; SciPy is `least_squares(method='trf', x_scale='jac')` with an explicit sparse "
                       "Jacobian (lsmr), per Jacobian evaluation. "
-                      f"Best of {args.repeats} runs below 1M observations (one at 1M). Peak MB is the "
+                      f"Best of {args.repeats} runs below 1M observations (one at 1M), the solvers taking turns. Peak MB is the "
                       "process's maximum resident set (problem + solver). 'Cost left' is final / initial cost after the iterations "
                       "timed: SciPy's inexact (lsmr) steps are cheaper but make far less progress per "
                       "iteration (schur reaches the noise floor, about N, in 3-5).\n\n" + text + "\n")
