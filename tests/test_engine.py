@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from reconstruct.engine import SolveOptions, solve
 from reconstruct.engine.layout import Layout
-from reconstruct.engine.normal import Structure, damping, jacobi_scale, linearize, solve_step
+from reconstruct.engine.normal import Segments, Structure, damping, jacobi_scale, linearize, solve_step
 from reconstruct.engine.loss import correction, rho
 from reconstruct.model import TurntableModel, recommended_masks
 from reconstruct.problem import Params
@@ -241,3 +241,22 @@ def test_robust_sigma_uses_the_chi_median():
     for k in (1, 2, 3):
         norms = np.full(11, 2.5 * chi(k).median())
         assert abs(robust_sigma(norms, k) - 2.5) < 1e-12  # closed form vs scipy.stats: rounding only
+
+
+@pytest.mark.parametrize("order", ["sorted", "shuffled", "empty"])
+def test_segment_sums_by_reduceat_equal_the_direct_sums(order):
+    rng = np.random.default_rng(3)
+    n = 12
+    index = np.sort(rng.integers(0, n, 200))
+    index = index[(index != 4) & (index != n - 1)]          # items without observations, one at the end
+    if order == "shuffled":
+        index = rng.permutation(index)
+    elif order == "empty":
+        index = index[:0]
+    M = rng.normal(size=(5, index.size))
+    expected = np.zeros((n, 5))
+    np.add.at(expected, index, M.T)
+    seg = Segments(index, n)
+    assert seg.is_sorted == (order != "shuffled")
+    # 1e-12: the same sums in another order, rounding only
+    np.testing.assert_allclose(seg.sums(M), expected, atol=1e-12)
