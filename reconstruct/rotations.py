@@ -204,12 +204,6 @@ def quat_from_rotvec(rotvec) -> np.ndarray:
     return np.concatenate([np.cos(angle / 2), half_sinc * rotvec], axis=-1)
 
 
-def rotation_angle_deg(q) -> np.ndarray:
-    """Rotation angle ``2 acos(|w|)`` of a (normalized) quaternion, degrees, in ``[0, 180]``."""
-    q = quat_normalize(q)
-    return np.degrees(2 * np.arccos(np.clip(np.abs(q[..., 0]), 0.0, 1.0)))
-
-
 def tilt_deg_of_quat(q) -> np.ndarray:
     """Angle between the camera's optical axis and the table axis, degrees, in ``[0, 180]``.
 

@@ -7,8 +7,8 @@ from scipy.spatial.transform import Rotation
 from reconstruct.rotations import (quat_conjugate, quat_from_matrix, quat_from_rotvec,
                                    quat_from_scipy, quat_multiply, quat_normalize, quat_plus,
                                    quat_plus_jacobian, quat_to_matrix, quat_to_matrix_jacobian,
-                                   quat_to_scipy, rotate, rotate_jacobian_quat, rotation_angle_deg,
-                                   rz, rz_derivative)
+                                   quat_to_scipy, rotate, rotate_jacobian_quat, rz, rz_derivative,
+                                   tilt_deg_of_quat)
 
 # Central differences with step H have truncation error ~H^2 |f'''| ~ 1e-12 and rounding error
 # ~eps |f| / H ~ 1e-10 for O(1) quantities, so 1e-8 separates a correct derivative from a wrong one
@@ -104,12 +104,12 @@ def test_rotvec_matches_scipy_including_zero(rng):
     np.testing.assert_allclose(quat_normalize(quat_from_rotvec(v)), expected, atol=EXACT_TOL)
 
 
-def test_rotation_angle_follows_the_tilt_convention():
+def test_tilt_follows_the_convention():
     # docs/conventions.md: 90 deg looking horizontally, 135 deg looking 45 deg down, 180 straight down
     looking_horizontally = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
-    assert rotation_angle_deg(quat_from_matrix(looking_horizontally)) == pytest.approx(90.0)
+    assert tilt_deg_of_quat(quat_from_matrix(looking_horizontally)) == pytest.approx(90.0)
     down = np.diag([1.0, -1.0, -1.0])
-    assert rotation_angle_deg(quat_from_matrix(down)) == pytest.approx(180.0)
+    assert tilt_deg_of_quat(quat_from_matrix(down)) == pytest.approx(180.0)
 
 
 def test_plus_is_ceres_left_multiplication(rng):
