@@ -897,7 +897,8 @@ def camera_in_front(model: TurntableModel, params: Params) -> Params:
 def turn_to_convention(model: TurntableModel, params: Params) -> Params:
     """Turn a turntable solution about the axis so that frame 0's camera centre lies in the table's
     ``-y`` half of the ``y-z`` plane, as ``R_cam_table = Rx(tilt)`` places it (turntable-sim's
-    ``make_rig``): then ``tilt_deg`` is the camera's tilt and not mixed with an arbitrary turn.
+    ``make_rig``): then ``R_cam_table`` and ``t_cam_table`` read like the simulator's (``tilt_deg``,
+    the angle between the axes, does not depend on the turn).
 
     The turn is a gauge move of turntable SfM with the camera estimated: points and ``c`` go to
     ``Rz(a) p``, ``R_cam_table`` to ``R_cam_table Rz(-a)``; every image is unchanged.
