@@ -43,6 +43,7 @@ import json
 import sys
 import time
 import traceback
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -531,7 +532,7 @@ def envelope_tables(data) -> str:
     return "\n".join(head + out)
 
 
-def within_limit(scene: dict, res: dict) -> bool:
+def within_limit(res: dict) -> bool:
     """A scan's 3D error within 3x its prediction (plus the floor); False without an error."""
     return "err3d" in res and res.get("predicted") is not None and (
         res["err3d"] <= 3 * res["predicted"] + FLOOR_REL * SPHERE_SIZE)
@@ -552,10 +553,8 @@ def scan_diagnostics(data) -> str:
         if not rs:
             continue
         ref = [r for r in rs if r["result"]["outcome"] == "refused"]
-        statuses = {}
-        for r in ref:
-            statuses[r["result"].get("status")] = statuses.get(r["result"].get("status"), 0) + 1
-        good = sum(within_limit(r["scene"], r["result"]) for r in ref)
+        statuses = Counter(r["result"].get("status") for r in ref)
+        good = sum(within_limit(r["result"]) for r in ref)
         wrong = sum(r["result"]["outcome"] in ("wrong", "reversed") for r in rs)
         refused.append(f"| {w} | {len(ref)} | " + ", ".join(f"{k} {v}" for k, v in sorted(statuses.items()))
                        + f" | {good} | {wrong} |")

@@ -41,7 +41,7 @@ taken for the odd one and the sequence is tracked again without it
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -580,10 +580,9 @@ class GridTracker:
         limit = _TURN_RMS_FRACTION * float(np.min(local_spacing_px(labels.H_img_obj, self.target)))
         if residual <= limit:
             return labels
-        return GridLabels(labels.uv, labels.detection_index,
-                          f"{REJECTED}: no turntable turn of frame {j_ref} ({residual:.2g} px RMS from the "
-                          f"best turn, limit {limit:.2g} px): another tilt, distance or sequence",
-                          labels.H_img_obj, labels.rms_px)
+        return replace(labels, status=f"{REJECTED}: no turntable turn of frame {j_ref} ({residual:.2g} px "
+                                      f"RMS from the best turn, limit {limit:.2g} px): another tilt, "
+                                      "distance or sequence")
 
 
 def track_grid(centres_per_frame, target: DotGrid, *, areas_per_frame=None, **tracker_kwargs):
@@ -642,11 +641,9 @@ def without_a_foreign_first_frame(track, turntable: bool):
     n_again = sum(lab.found for lab in again)
     if n_again <= len(found):
         return labels, payload
-    odd = labels[first]
-    again[first] = GridLabels(odd.uv, odd.detection_index,
-                              f"{REJECTED}: the {n_again} frames found without it are turntable turns "
-                              "of each other, not of it: another tilt, distance or sequence",
-                              odd.H_img_obj, odd.rms_px)
+    again[first] = replace(labels[first], status=f"{REJECTED}: the {n_again} frames found without it are "
+                                                 "turntable turns of each other, not of it: another "
+                                                 "tilt, distance or sequence")
     return again, payload_again
 
 
