@@ -49,12 +49,12 @@ from tqdm import tqdm
 
 from reconstruct.align import align_affine, align_projective, align_similarity
 from reconstruct.engine import Result, SolveOptions, solve
-from reconstruct.engine.api import REJECTION_SIGMA_FLOOR, robust_sigma
+from reconstruct.engine.api import rejection_sigma, robust_sigma
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.loss import LOSSES, correction
 from reconstruct.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
 from reconstruct.problem import Params
-from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, rz
+from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, rz, skew
 from reconstruct.tracks import Tracks
 from reconstruct.uncertainty import Gradient, angle_about_axis_gradient_deg, derived_sigmas
 
@@ -631,10 +631,7 @@ def epipolar_cost(x_a: np.ndarray, x_b: np.ndarray, R_cam_table: np.ndarray, t_c
         raise ValueError(f"x_a and x_b must be two (n, 2) arrays, got {x_a.shape} and {x_b.shape}")
     R_rel = np.einsum("ab,gbc,dc->gad", R_cam_table, rz(np.asarray(steps_rad, float)), R_cam_table)
     t_rel = t_cam_table - R_rel @ t_cam_table
-    tx = np.zeros_like(R_rel)
-    tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -t_rel[:, 2], t_rel[:, 1], -t_rel[:, 0]
-    tx -= np.transpose(tx, (0, 2, 1))
-    E = tx @ R_rel
+    E = skew(t_rel) @ R_rel
     ha, hb = np.c_[x_a, np.ones(len(x_a))], np.c_[x_b, np.ones(len(x_b))]
     Ea = np.einsum("gij,nj->gni", E, ha)
     Eb = np.einsum("gji,nj->gni", E, hb)
@@ -987,7 +984,7 @@ def common_cost(model: TurntableModel, a, b, options: SolveOptions) -> tuple[flo
         res = [r[used] for r in res]
     else:
         norms = [np.sqrt(np.einsum("nk,nk->n", r, r)) for r in res]
-        sigma = max(min(robust_sigma(n, model.residual_dim) for n in norms), REJECTION_SIGMA_FLOOR)
+        sigma = min(rejection_sigma(n, model.residual_dim) for n in norms)
         cap = options.reject_sigma * sigma
         res = [r * np.minimum(1.0, cap / np.maximum(n, 1e-300))[:, None] for r, n in zip(res, norms)]
     return tuple(float(np.sum(correction(options.loss, options.loss_scale, r)[0])) for r in res)

@@ -72,6 +72,11 @@ def robust_sigma(norms: np.ndarray, k: int) -> float:
 REJECTION_SIGMA_FLOOR = 1e-2
 
 
+def rejection_sigma(norms: np.ndarray, k: int) -> float:
+    """The noise the 3-sigma pass works with: :func:`robust_sigma`, at least ``REJECTION_SIGMA_FLOOR``."""
+    return max(robust_sigma(norms, k), REJECTION_SIGMA_FLOOR)
+
+
 def rejection(problem: LeastSquaresProblem, x: Params, rejected: np.ndarray, reject_sigma: float) -> np.ndarray:
     """One round of the paper's 3-sigma rejection (section 4.2); returns the new rejected mask (N,).
 
@@ -84,7 +89,7 @@ def rejection(problem: LeastSquaresProblem, x: Params, rejected: np.ndarray, rej
     """
     r = problem.evaluate(x, jacobians=False).residuals
     norms = np.sqrt(np.einsum("nk,nk->n", r, r))
-    sigma = max(robust_sigma(norms, problem.residual_dim), REJECTION_SIGMA_FLOOR)
+    sigma = rejection_sigma(norms, problem.residual_dim)
     above = norms > reject_sigma * sigma
     new = above & ~rejected
     if Layout(problem).points_solved and new.any():

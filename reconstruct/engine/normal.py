@@ -445,6 +445,7 @@ def covariance_blocks(lin: Linearization, st: Structure):
         C_c = scipy.linalg.cho_solve(factor, np.eye(act.size))
     if not lay.points_solved:
         return C_c, None
-    Q = np.matmul(V_inv, dense_w(lin, st))[:, :, act]                      # V^-1 W^T, (n_p, pt, n_act)
+    W = lin.W_dense if lin.W_dense is not None else dense_w(lin, st)       # built by the reduction
+    Q = np.matmul(V_inv, W)[:, :, act]                                     # V^-1 W^T, (n_p, pt, n_act)
     C_points = V_inv + np.einsum("pia,ab,pjb->pij", Q, C_c, Q, optimize=True)
     return C_c, C_points
