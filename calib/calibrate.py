@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.detect import apply_homography, perspective_bias_px
+from calib.detect import perspective_bias_px
 from calib.grid import REJECTED, GridLabels, fit_homography, local_spacing_px, off_homography, track_images
 from calib.target import DotGrid
 from reconstruct.engine import Result, SolveOptions, solve
