@@ -745,14 +745,21 @@ def fit_ridge(seg: np.ndarray, points: np.ndarray, min_samples: int) -> np.ndarr
     it (where the nearest peak jumped to another wire); the old endpoints are projected onto it.
     None with fewer than ``min_samples`` points left."""
     a, b = seg[:2], seg[2:]
+    need = max(min_samples, 2)
+
+    def tls(pts):
+        m = pts.mean(0)
+        return m, np.linalg.svd(pts - m)[2]
+
     c_pts = points[np.all(np.isfinite(points), axis=1)]
-    for _ in range(2):
-        if len(c_pts) < max(min_samples, 2):
-            return None
-        m = c_pts.mean(0)
-        _, _, Vt = np.linalg.svd(c_pts - m)
-        r = (c_pts - m) @ Vt[1]
-        c_pts = c_pts[np.abs(r) <= max(0.5, 3 * 1.4826 * np.median(np.abs(r)))]
+    if len(c_pts) < need:
+        return None
+    m, Vt = tls(c_pts)
+    r = (c_pts - m) @ Vt[1]
+    c_pts = c_pts[np.abs(r) <= max(0.5, 3 * 1.4826 * np.median(np.abs(r)))]
+    if len(c_pts) < need:
+        return None
+    m, Vt = tls(c_pts)
     d2 = Vt[0] if Vt[0] @ (b - a) > 0 else -Vt[0]
     return np.r_[m + ((a - m) @ d2) * d2, m + ((b - m) @ d2) * d2]
 
