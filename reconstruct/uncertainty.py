@@ -90,8 +90,6 @@ def derived_sigmas(model: TurntableModel, params: Params, result: Result, scale:
     out["c"] = [G.sigma({one("c", a): 1.0}) for a in range(3)]
     if model.motion == "turntable":
         t_cam = model.t_cam_table(params)
-        out["t"] = [G.sigma(terms) for terms in t_terms]
-        out["distance"] = G.sigma(norm_terms(t_terms, t_cam))
         out["tilt_deg"] = G.sigma({one("q_cam_table", a): v
                                    for a, v in enumerate(tilt_deg_gradient(g[sl["q_cam_table"]]))})
         out["angles_deg"] = [G.sigma({one("theta", 0, j, "frame"): np.degrees(1.0)})
@@ -100,13 +98,13 @@ def derived_sigmas(model: TurntableModel, params: Params, result: Result, scale:
         # frame 0's pose stands for the camera: t = t_j[0] + (global t or (0, 0, 1/eta))
         fs = block_slices(model.frame_blocks)
         t_cam = params.frames[0, fs["t_j"]] + model.t_cam_table(params)
-        terms = [{one("t_j", a, 0, "frame"): 1.0} for a in range(3)]
+        t_terms = [{one("t_j", a, 0, "frame"): 1.0} for a in range(3)]
         if model.projection == "p2":
-            terms[2][one("eta")] = -1.0 / g[sl["eta"]][0] ** 2
-        out["t"] = [G.sigma(tm) for tm in terms]
-        out["distance"] = G.sigma(norm_terms(terms, t_cam))
+            t_terms[2][one("eta")] = -1.0 / g[sl["eta"]][0] ** 2
         out["tilt_deg"] = G.sigma({one("q_j", a, 0, "frame"): v for a, v in
                                    enumerate(tilt_deg_gradient(params.frames[0, fs["q_j"]]))})
+    out["t"] = [G.sigma(terms) for terms in t_terms]
+    out["distance"] = G.sigma(norm_terms(t_terms, t_cam))
     return out
 
 
