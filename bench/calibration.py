@@ -26,7 +26,7 @@ import numpy as np
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate, observe_images
 from calib.io import list_images, read_images
 from calib.target import DotGrid
-from reconstruct.rotations import quat_from_matrix, rz, tilt_deg_of_quat
+from reconstruct.geometry.rotations import quat_from_matrix, rz, tilt_deg_of_quat
 from turntable_sim.presets import simulate
 
 TARGET = DotGrid(7, 7, 19.0, 9.5)

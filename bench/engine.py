@@ -36,8 +36,8 @@ sys.path.insert(0, str(ROOT))
 
 from reconstruct.engine import SolveOptions, solve  # noqa: E402
 from reconstruct.engine.layout import Layout  # noqa: E402
-from reconstruct.model import TurntableModel, recommended_masks  # noqa: E402
-from reconstruct.rotations import quat_from_matrix  # noqa: E402
+from reconstruct.geometry.model import TurntableModel, recommended_masks  # noqa: E402
+from reconstruct.geometry.rotations import quat_from_matrix  # noqa: E402
 
 SIZES = (2_000, 50_000, 250_000, 1_000_000)
 N_FRAMES, WINDOW = 36, 18

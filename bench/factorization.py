@@ -41,10 +41,10 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import reconstruct.factorization.oliensis_werman as ow  # noqa: E402
-import reconstruct.factorization.oliensis_werman_direct as owd  # noqa: E402
-import reconstruct.factorization.oliensis_werman_projective as owp  # noqa: E402
-import reconstruct.factorization.quan_kanade as qk  # noqa: E402
+import reconstruct.scan.factorization.oliensis_werman as ow  # noqa: E402
+import reconstruct.scan.factorization.oliensis_werman_direct as owd  # noqa: E402
+import reconstruct.scan.factorization.oliensis_werman_projective as owp  # noqa: E402
+import reconstruct.scan.factorization.quan_kanade as qk  # noqa: E402
 
 PAPER_TABLE_I = {0.5: 0.045, 1.5: 0.061, 2.5: 0.10, 3.5: 0.15, 4.5: 0.20, 5.5: 0.25}
 PAPER_TABLE_II = {0.5: 0.077, 1.5: 0.26, 2.5: 0.31, 3.5: 0.44, 4.5: 0.65, 5.5: 1.1}
@@ -377,8 +377,8 @@ def orthographic_tracks(rng, n_views, n_points, sigma):
 def run_tk_missing(seed, trials):
     """Tomasi-Kanade with missing points: random dropouts (10 views, 50 points) and turntable-like
     bands (each point seen in w consecutive of 16 views, 60 points), 1 px Gaussian noise and none."""
-    from reconstruct.align import align_similarity
-    from reconstruct.factorization.tomasi_kanade import tomasi_kanade
+    from reconstruct.geometry.align import align_similarity
+    from reconstruct.scan.factorization.tomasi_kanade import tomasi_kanade
     print(f"\nTomasi-Kanade with missing points, {trials} scenes per row: mean 3D RMS after the "
           "best similarity (object of size 100), mean estimated sigma, median alternations, "
           "scenes not converged\n")

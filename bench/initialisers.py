@@ -7,10 +7,10 @@ points turning away are not seen, and 10 % of the rest dropped) and cube-lines (
 ``cube-partial``, 15 % of them dropped) presets, turntable and free motion, narrow (8 frames, 7-28 deg in all) and wide (> 60 deg)
 sequences, zero and 0.5 px noise, every seed runs:
 
-* ``plane, sfm``: :func:`reconstruct.sfm.reconstruct` as the product runs it (flat start, depth
+* ``plane, sfm``: :func:`reconstruct.scan.sfm.reconstruct` as the product runs it (flat start, depth
   check; more than 12 frames go through the incremental scheme of section 8.1). Points only.
 * ``plane, batch``: the flat start (``initial_params("plane")``) and one LM over all frames with the
-  depth check (:func:`reconstruct.lines.reconstruct_segments`).
+  depth check (:func:`reconstruct.scan.lines.reconstruct_segments`).
 * each factorisation: ``initial_params(method)`` and one LM over all frames, no depth check.
 
 Columns: runs usable of all; median LM iterations (for ``plane, sfm`` over all stages; for both
@@ -28,11 +28,11 @@ import time
 
 import numpy as np
 
-from reconstruct.align import align_similarity
-from reconstruct.initialise import initial_params
-from reconstruct.lines import LineSfmOptions, build_model, reconstruct_segments, segment_problem_inputs
-from reconstruct.sfm import Camera, SfmOptions, reconstruct
-from reconstruct.tracks import Segments, Tracks
+from reconstruct.geometry.align import align_similarity
+from reconstruct.scan.initialise import initial_params
+from reconstruct.scan.lines import LineSfmOptions, build_model, reconstruct_segments, segment_problem_inputs
+from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 
 SIGMA_PX = 0.5

@@ -31,15 +31,15 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from reconstruct.initialise import initial_params  # noqa: E402
-from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, detect_sequence,  # noqa: E402
+from reconstruct.scan.initialise import initial_params  # noqa: E402
+from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, detect_sequence,  # noqa: E402
                                label_with_truth, match_segments, point_to_line_3d,
                                reconstruct_segments, segment_problem_inputs,
                                segments_from_point_pairs)
-from reconstruct.projective import (euclidean_from_projective, reconstruct_projective,  # noqa: E402
+from reconstruct.scan.projective import (euclidean_from_projective, reconstruct_projective,  # noqa: E402
                                     upgrade_known_calibration, upgrade_right_angles)
-from reconstruct.sfm import Camera  # noqa: E402
-from reconstruct.tracks import Segments, Tracks  # noqa: E402
+from reconstruct.scan.sfm import Camera  # noqa: E402
+from reconstruct.features.tracks import Segments, Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 
 OUT = ROOT / "docs" / "images"
@@ -380,7 +380,7 @@ def upgrades(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4), refine_iterations=200):
 
 def free_from_quan_kanade(noises=(0.0, 0.1, 0.5), seeds=(1, 2, 3, 4)):
     """Cube lines (8 frames, 4 deg, 10 % slide), free motion with the camera known, started from
-    the Quan-Kanade affine line factorisation (reconstruct.initialise) instead of the flat start;
+    the Quan-Kanade affine line factorisation (reconstruct.scan.initialise) instead of the flat start;
     3D error before and after the solve (endpoint-to-true-line RMS after the best similarity)."""
     for noise in noises:
         out = []

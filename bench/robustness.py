@@ -4,7 +4,7 @@ Three workflows, each on seeded random simulated scenes (no images: the simulato
 the calibration its exact dot centroids plus Gaussian noise):
 
 * ``calibration``: ``calib.calibrate`` on a 7x7 dot grid turning on the table;
-* ``turntable``: ``reconstruct.sfm.reconstruct`` in turntable mode, camera known;
+* ``turntable``: ``reconstruct.scan.sfm.reconstruct`` in turntable mode, camera known;
 * ``free``: the same in free-motion mode (a pose per frame), camera intrinsics known.
 
 Each scene draws the field of view (5-60 deg across the 640 px width), the camera tilt (10-80 deg
@@ -54,12 +54,12 @@ sys.path.insert(0, str(ROOT))
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate  # noqa: E402
 from calib.grid import track_grid  # noqa: E402
 from calib.target import DotGrid  # noqa: E402
-from reconstruct.align import align_similarity  # noqa: E402
-from reconstruct.model import dense_jacobian  # noqa: E402
-from reconstruct.problem import Params  # noqa: E402
-from reconstruct.rotations import quat_from_rotvec  # noqa: E402
-from reconstruct.sfm import Camera, SfmOptions, ambiguous, reconstruct  # noqa: E402
-from reconstruct.tracks import Tracks  # noqa: E402
+from reconstruct.geometry.align import align_similarity  # noqa: E402
+from reconstruct.geometry.model import dense_jacobian  # noqa: E402
+from reconstruct.geometry.problem import Params  # noqa: E402
+from reconstruct.geometry.rotations import quat_from_rotvec  # noqa: E402
+from reconstruct.scan.sfm import Camera, SfmOptions, ambiguous, reconstruct  # noqa: E402
+from reconstruct.features.tracks import Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 
 WORKFLOWS = ("calibration", "turntable", "free")

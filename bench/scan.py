@@ -5,7 +5,7 @@ the Oxford dinosaur.
 
 2,000 and 10,000 points on a sphere (diameter 100) over 96 turntable frames of 3.75°, a point seen
 where its normal faces the camera (about half the points per frame), 0.5 px noise, camera known:
-the final stage of ``reconstruct.sfm``. Both solvers start from the same perturbed truth and run
+the final stage of ``reconstruct.scan.sfm``. Both solvers start from the same perturbed truth and run
 the same number of iterations on the same residuals and analytic Jacobian:
 
 * the engine's ``schur`` solver (``reconstruct.engine.solve``);
@@ -50,11 +50,11 @@ from scipy.io import loadmat  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from reconstruct.engine import SolveOptions, solve  # noqa: E402
-from reconstruct.model import TurntableModel, look_at, recommended_masks  # noqa: E402
-from reconstruct.problem import Params  # noqa: E402
-from reconstruct.rotations import quat_from_matrix  # noqa: E402
-from reconstruct.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
-from reconstruct.tracks import Tracks  # noqa: E402
+from reconstruct.geometry.model import TurntableModel, look_at, recommended_masks  # noqa: E402
+from reconstruct.geometry.problem import Params  # noqa: E402
+from reconstruct.geometry.rotations import quat_from_matrix  # noqa: E402
+from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
+from reconstruct.features.tracks import Tracks  # noqa: E402
 
 
 def make_problem(n_points: int, n_frames: int = 96, noise_px: float = 0.5, seed: int = 0):
@@ -320,7 +320,7 @@ def turn360_trackers(truth: dict, min_span_deg: float) -> dict:
     flow prediction, within 3 px per degree of the true step (blobs move up to 2.6 px per degree
     in these scenes).
     """
-    from reconstruct.tracking import (KltOptions, MonotonicityOptions, deadband_for_noise, track_klt,
+    from reconstruct.features.tracking import (KltOptions, MonotonicityOptions, deadband_for_noise, track_klt,
                                       track_monotonicity)
     r = blob_radius_px(truth)
     step_deg = float(np.mean(np.abs(np.diff(truth["angles_deg"]))))
@@ -348,8 +348,8 @@ def class_shares(kinds: np.ndarray, d: np.ndarray) -> dict:
 
 
 def turn360(args):
-    from reconstruct.images import list_images, read_images
-    from reconstruct.sfm import match_tracks
+    from reconstruct.features.images import list_images, read_images
+    from reconstruct.scan.sfm import match_tracks
     seq = Path(args.seq)
     T = json.loads((seq / "truth.json").read_text())
     images = read_images(list_images(seq), eight_bit=True)

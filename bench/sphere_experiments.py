@@ -25,8 +25,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from reconstruct.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
-from reconstruct.tracks import Tracks  # noqa: E402
+from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
+from reconstruct.features.tracks import Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 
 # DESIGN.md: Cramér-Rao bound on the 3D RMS after similarity, 8 frames, camera known

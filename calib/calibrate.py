@@ -14,7 +14,7 @@ Pipeline (:func:`calibrate`):
    homography. On a turntable the first used frame fixes the angle gauge (``theta = 0``, so
    ``R_cam_table`` is its rotation), the angles come from the frame-to-frame rotations about the
    table axis and ``c_xy, t`` from one linear least-squares fit over all frames.
-3. The solve (:func:`solve_pass`): :class:`reconstruct.model.TurntableModel` with the points fixed,
+3. The solve (:func:`solve_pass`): :class:`reconstruct.geometry.model.TurntableModel` with the points fixed,
    turntable motion (``t_j = 0``, ``R_j = Rz(theta_j)``) or free motion (a 6-dof pose per frame),
    P1 or P2, the principal point and ``k1, k2`` optional, ``c_z`` inactive (``c`` inactive for
    one frame), then the paper's 3-sigma rejection pass and the covariance.
@@ -42,10 +42,10 @@ from calib.grid import REJECTED, GridLabels, fit_homography, local_spacing_px, o
 from calib.target import DotGrid
 from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.loss import LOSSES
-from reconstruct.model import TurntableModel, recommended_masks
-from reconstruct.problem import Params, block_slices
-from reconstruct.rotations import quat_from_matrix, rz, tilt_deg_of_quat
-from reconstruct.uncertainty import derived_sigmas
+from reconstruct.geometry.model import TurntableModel, recommended_masks
+from reconstruct.geometry.problem import Params, block_slices
+from reconstruct.geometry.rotations import quat_from_matrix, rz, tilt_deg_of_quat
+from reconstruct.geometry.uncertainty import derived_sigmas
 
 #: command-line projection names -> the model's (P2 = "scaled": s, eta; P1 = "pinhole": f, t_z)
 PROJECTIONS = {"scaled": "p2", "pinhole": "p1"}
@@ -373,7 +373,7 @@ def initial_values(obs: GridObservations, frames: np.ndarray, options: Calibrati
 def build_model(ipoint, iframe, uv, points_in_obj, n_frames: int, options: CalibrationOptions,
                 values: dict, sigma_px: float = 1.0):
     """The calibration model and start parameters for the known ``points_in_obj (n, 3)``: fixed, gauge fixed as in
-    :func:`reconstruct.model.recommended_masks`, principal point and distortion as optioned.
+    :func:`reconstruct.geometry.model.recommended_masks`, principal point and distortion as optioned.
 
     ``values`` are P1 start values (:func:`initial_values`); P2 gets them converted
     (``s = f / t_z``, ``eta = 1 / t_z``).
@@ -507,7 +507,7 @@ class CalibrationResult:
         return out
 
     def report_observations(self) -> dict:
-        """The ``observations`` mapping of :func:`reconstruct.report.write_calibration_report`,
+        """The ``observations`` mapping of :func:`reconstruct.output.report.write_calibration_report`,
         frames numbered by image."""
         return {"frame": self.frames_used[self.iframe], "point": self.ipoint,
                 "uv_observed": self.model.uv, "uv_predicted": self.model.project(self.params),

@@ -16,7 +16,7 @@ from calib.calibrate import DISTORTIONS, MOTIONS, PROJECTIONS, CalibrationOption
 from calib.io import commit, discard, list_images, read_images, stage_json, stage_opencv_yaml
 from calib.target import DotGrid, parse_grid, parse_length_mm
 from reconstruct.engine.loss import LOSSES
-from reconstruct.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
+from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
 
 PROG = "calibrate-camera"
 
@@ -28,7 +28,7 @@ outputs:
                       history, ... (every key: docs/calibrate-camera.md)
   --opencv-yaml FILE  OpenCV FileStorage: camera_matrix, distortion_coefficients, image_width,
                       image_height, avg_reprojection_error
-  --report DIR        HTML report (reconstruct.report)
+  --report DIR        HTML report (reconstruct.output.report)
 
 example:
   turntable-sim grid --out seq --image-noise 0.5
@@ -211,7 +211,7 @@ def run(args) -> int:
         if args.opencv_yaml:
             staged[args.opencv_yaml] = stage_opencv_yaml(args.opencv_yaml, calib)
         if args.report:
-            from reconstruct.report import write_calibration_report
+            from reconstruct.output.report import write_calibration_report
             first = int(result.frames_used[0])
             write_calibration_report(args.report, calib, result.report_observations(), truth=truth,
                                      frame_image={"path": str(paths[first]), "frame": first})

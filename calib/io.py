@@ -13,9 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reconstruct.files import temp_beside
+from reconstruct.output.files import temp_beside
 # the image folder reader is shared with turntable-scan
-from reconstruct.images import IMAGE_SUFFIXES, list_images, read_image, read_images  # noqa: F401
+from reconstruct.features.images import IMAGE_SUFFIXES, list_images, read_image, read_images  # noqa: F401
 
 
 def _temp_beside(path, suffix: str) -> str:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.align import (align_affine, align_projective, align_similarity, alignment_errors,
+from reconstruct.geometry.align import (align_affine, align_projective, align_similarity, alignment_errors,
                                apply_homogeneous)
 
 

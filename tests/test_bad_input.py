@@ -41,7 +41,7 @@ from turntable_sim.presets import simulate
 ROOT = Path(__file__).resolve().parents[1]
 
 MODULES = {"calibrate-camera": "calib.cli", "turntable-sim": "turntable_sim.cli",
-           "turntable-scan": "reconstruct.scan_cli"}
+           "turntable-scan": "reconstruct.scan.cli"}
 
 #: a small wide-angle rig (the one of test_calib_cli.py): 320x240, grid ~150 px across, dots ~12 px,
 #: so the one good calibration run of the table takes a few seconds

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.bal import BALProblem, project_snavely, read_bal, rodrigues, rodrigues_right_jacobian
+from reconstruct.engine.bal import BALProblem, project_snavely, read_bal, rodrigues, rodrigues_right_jacobian
 from reconstruct.engine import SolveOptions, solve
 
 BAL = (Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "bal_dubrovnik_3_7_tiny"

@@ -7,8 +7,8 @@ import pytest
 from calib.calibrate import (CalibrationOptions, GridObservations, calibrate, derived_sigmas,
                              focal_from_homographies, pose_from_homography, turntable_from_poses)
 from calib.target import DotGrid
-from reconstruct.model import dense_jacobian, plus_active
-from reconstruct.rotations import (quat_from_matrix, quat_from_rotvec, quat_plus, quat_to_matrix, rz,
+from reconstruct.geometry.model import dense_jacobian, plus_active
+from reconstruct.geometry.rotations import (quat_from_matrix, quat_from_rotvec, quat_plus, quat_to_matrix, rz,
                                    tilt_deg_gradient, tilt_deg_of_quat)
 from turntable_sim.presets import simulate
 from turntable_sim.rig import make_rig, rot_x

@@ -195,7 +195,7 @@ def test_a_solve_ending_at_the_mirror_camera_is_not_usable(monkeypatch):
     """f -> -f with the camera turned half round its optical axis images a plane identically: a
     solve started there stays there, and is refused (status "mirrored"), not reported as f < 0."""
     import calib.calibrate as cc
-    from reconstruct.rotations import quat_from_matrix, quat_to_matrix, rz
+    from reconstruct.geometry.rotations import quat_from_matrix, quat_to_matrix, rz
 
     honest = cc.initial_values
 

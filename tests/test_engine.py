@@ -12,9 +12,9 @@ from reconstruct.engine import SolveOptions, solve
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.normal import Segments, Structure, damping, jacobi_scale, linearize, solve_step
 from reconstruct.engine.loss import correction, rho
-from reconstruct.model import TurntableModel, recommended_masks
-from reconstruct.problem import Params
-from reconstruct.rotations import quat_from_scipy
+from reconstruct.geometry.model import TurntableModel, recommended_masks
+from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rotations import quat_from_scipy
 
 REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.bal import read_bal
+from reconstruct.engine.bal import read_bal
 from reconstruct.engine import SolveOptions, solve
 from reconstruct.engine.ceres_solver import CeresBlocks, VectorizedFeed, cover_order
 from reconstruct.engine.layout import Layout
-from reconstruct.model import TurntableModel, recommended_masks
-from reconstruct.rotations import quat_from_scipy
+from reconstruct.geometry.model import TurntableModel, recommended_masks
+from reconstruct.geometry.rotations import quat_from_scipy
 
 BAL = (Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "bal_dubrovnik_3_7_tiny"
        / "dubrovnik-3-7-pre.txt")

@@ -1,4 +1,4 @@
-"""Exports (reconstruct.export): PLY, COLMAP text model, nerfstudio transforms.json, atomic writing."""
+"""Exports (reconstruct.output.export): PLY, COLMAP text model, nerfstudio transforms.json, atomic writing."""
 
 import io
 import json
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from reconstruct.export import (camera_to_world_opengl, colmap_text, export_files, hull_mesh_ply,
+from reconstruct.output.export import (camera_to_world_opengl, colmap_text, export_files, hull_mesh_ply,
                                 nerfstudio_transforms, write_all)
-from reconstruct.sfm import Camera, SfmOptions, reconstruct
-from reconstruct.tracks import Tracks
+from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.features.tracks import Tracks
 from turntable_sim.presets import simulate
 
 

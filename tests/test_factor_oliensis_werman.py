@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from helpers_factorization import perspective_scene
-from reconstruct.factorization import oliensis_werman as ow
+from reconstruct.scan.factorization import oliensis_werman as ow
 
 
 def true_B(L1, L2):

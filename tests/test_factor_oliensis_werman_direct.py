@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from reconstruct.factorization import oliensis_werman as ow
-from reconstruct.factorization import oliensis_werman_direct as owd
+from reconstruct.scan.factorization import oliensis_werman as ow
+from reconstruct.scan.factorization import oliensis_werman_direct as owd
 from turntable_sim.small_motion import K_SPHERE, textured_sphere_sequence as sphere_sequence
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from helpers_factorization import perspective_scene
-from reconstruct.factorization import oliensis_werman as ow
-from reconstruct.factorization import oliensis_werman_projective as owp
+from reconstruct.scan.factorization import oliensis_werman as ow
+from reconstruct.scan.factorization import oliensis_werman_projective as owp
 
 
 def pixel_sequence(seed, sigma_px=0.0, **scene):

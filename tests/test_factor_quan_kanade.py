@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.factorization import quan_kanade as qk
+from reconstruct.scan.factorization import quan_kanade as qk
 
 
 def line_scene(seed, n_views=3, n_lines=21, span_deg=45.0, weak_perspective=False):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.align import align_similarity
-from reconstruct.factorization.tomasi_kanade import (affine_factorization, metric_upgrade,
+from reconstruct.geometry.align import align_similarity
+from reconstruct.scan.factorization.tomasi_kanade import (affine_factorization, metric_upgrade,
                                                      tomasi_kanade)
 
 

@@ -4,8 +4,8 @@ import os
 import stat
 
 from calib.io import commit, stage_json
-from reconstruct.export import write_all
-from reconstruct.tracks import Tracks, write_tracks
+from reconstruct.output.export import write_all
+from reconstruct.features.tracks import Tracks, write_tracks
 from turntable_sim.tracks import atomic_bytes
 
 

@@ -1,18 +1,18 @@
-"""Factorisation starts for the LM engine (reconstruct.initialise) against simulated ground truth."""
+"""Factorisation starts for the LM engine (reconstruct.scan.initialise) against simulated ground truth."""
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.align import align_similarity
-from reconstruct.initialise import (INCOMPLETE, METHODS, factorise, observation_grid,
+from reconstruct.geometry.align import align_similarity
+from reconstruct.scan.initialise import (INCOMPLETE, METHODS, factorise, observation_grid,
                                     initial_params, problem_inputs, relative_to_params,
                                     triangulate_points, triangulate_segments, turntable_angles)
-from reconstruct.lines import (LineSfmOptions, build_model, reconstruct_segments,
+from reconstruct.scan.lines import (LineSfmOptions, build_model, reconstruct_segments,
                               segment_problem_inputs)
-from reconstruct.rotations import rz
-from reconstruct.sfm import Camera, compact
-from reconstruct.tracks import Segments, Tracks
+from reconstruct.geometry.rotations import rz
+from reconstruct.scan.sfm import Camera, compact
+from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 
 # DESIGN.md's Cramér-Rao bound on the 3D RMS (sphere test, turntable, sigma 0.5 px, 4 deg steps)
@@ -45,7 +45,7 @@ def cube_case(**overrides):
 def perspective_case(seed=0, n_frames=8, n_points=30, n_lines=12):
     """Oliensis-Werman's own regime as tracks and segments: a 0.6 rad field of view, depths 8-12,
     camera centres within +-1.2 in every direction, rotations of ~5 deg (tests of
-    reconstruct.factorization); the camera at the table origin's frame, f = 1000 px."""
+    reconstruct.scan.factorization); the camera at the table origin's frame, f = 1000 px."""
     rng = np.random.default_rng(seed)
     f, pp = 1000.0, np.array([320.0, 240.0])
     camera = Camera(f, tuple(pp), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 10.0))

@@ -1,16 +1,16 @@
-"""Line segments as endpoint observations (reconstruct.lines): whitening, Jacobians, the slide test,
+"""Line segments as endpoint observations (reconstruct.scan.lines): whitening, Jacobians, the slide test,
 error measures, reconstruction of the cube-lines scene against the truth, PLY line sets."""
 
 import numpy as np
 import pytest
 
-from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
+from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
                                perpendicular_px, point_to_line_3d, reconstruct_segments,
                                segment_problem_inputs, segments_from_point_pairs, truth_errors,
                                write_ply_lines)
-from reconstruct.model import dense_jacobian, plus_active
-from reconstruct.sfm import Camera
-from reconstruct.tracks import Segments, Tracks
+from reconstruct.geometry.model import dense_jacobian, plus_active
+from reconstruct.scan.sfm import Camera
+from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 
 

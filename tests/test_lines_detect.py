@@ -1,11 +1,11 @@
-"""Image line detection and matching (reconstruct.lines): LSD + merging on drawn wires, the ridge
+"""Image line detection and matching (reconstruct.scan.lines): LSD + merging on drawn wires, the ridge
 refit, frame-to-frame matching with orientation, the static-background filter, and a rendered cube
 sequence from images to tracked segments."""
 
 import numpy as np
 import pytest
 
-from reconstruct.lines import (detect_segments, detect_sequence, label_with_truth, match_segments,
+from reconstruct.scan.lines import (detect_segments, detect_sequence, label_with_truth, match_segments,
                                merge_collinear)
 from turntable_sim.presets import simulate
 
@@ -119,9 +119,9 @@ def test_nearly_coincident_wires_neither_pull_nor_mix():
 
 def test_rendered_cube_images_to_3d_segments():
     """The rendered cube preset, 8 frames: images -> LSD + ridge refit -> matching -> 3D."""
-    from reconstruct.lines import (LineSfmOptions, align_to_lines, point_to_line_3d,
+    from reconstruct.scan.lines import (LineSfmOptions, align_to_lines, point_to_line_3d,
                                    reconstruct_segments, segment_problem_inputs)
-    from reconstruct.sfm import Camera
+    from reconstruct.scan.sfm import Camera
     sim = simulate("lines", "szeliski93-cube-lines", seed=1)
     t = sim.truth
     segs = match_segments(detect_sequence(sim.images, ridge=True))

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-import reconstruct.model as model_module
-from reconstruct.model import (TurntableModel, look_at, recommended_masks, sqrt_info_line_endpoint,
+import reconstruct.geometry.model as model_module
+from reconstruct.geometry.model import (TurntableModel, look_at, recommended_masks, sqrt_info_line_endpoint,
                                sqrt_info_point)
-from reconstruct.problem import Params
-from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_multiply
+from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rotations import quat_from_matrix, quat_from_rotvec, quat_multiply
 
 # Two closed forms of the same pixel (hundreds of px) agree to a few ulps; 1e-9 px leaves margin
 # for the longer chain (rotations, distortion) and is far below any convention error (>= 1e-3 px).

@@ -6,9 +6,9 @@ import itertools
 import numpy as np
 import pytest
 
-from reconstruct.model import TurntableModel, dense_jacobian, look_at, plus_active, recommended_masks
-from reconstruct.problem import block_slices
-from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_multiply
+from reconstruct.geometry.model import TurntableModel, dense_jacobian, look_at, plus_active, recommended_masks
+from reconstruct.geometry.problem import block_slices
+from reconstruct.geometry.rotations import quat_from_matrix, quat_from_rotvec, quat_multiply
 
 MODES = [("turntable", "p1"), ("turntable", "p2"), ("rigid", "p1"), ("rigid", "p2"),
          ("projective", "p2")]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from reconstruct.engine import SolveOptions, solve
-from reconstruct.nist import CERTIFIED_ERRATA, DIFFICULTY, MODELS, NISTProblem, read_nist
+from reconstruct.engine.nist import CERTIFIED_ERRATA, DIFFICULTY, MODELS, NISTProblem, read_nist
 
 NIST = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "nist_strd_nonlinear_regression"
 ALL = sorted(MODELS)

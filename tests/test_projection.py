@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from reconstruct.projection import (p1_normalize, p1_normalize_jacobian, p2_normalize,
+from reconstruct.geometry.projection import (p1_normalize, p1_normalize_jacobian, p2_normalize,
                                     p2_normalize_jacobian, project_p1, project_p1_jacobian,
                                     project_p2, project_p2_jacobian, radial_scale,
                                     radial_scale_jacobian)

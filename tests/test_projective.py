@@ -1,19 +1,19 @@
-"""Projective structure recovery (eq. 7, reconstruct.projective): Jacobians with line whitening,
+"""Projective structure recovery (eq. 7, reconstruct.scan.projective): Jacobians with line whitening,
 the Euclidean-to-projective start, recovery against the truth after projective alignment, the
 convergence claim of figure 13b, and the known-calibration upgrade."""
 
 import numpy as np
 import pytest
 
-from reconstruct.align import align_projective, align_similarity
-from reconstruct.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
+from reconstruct.geometry.align import align_projective, align_similarity
+from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
                                reconstruct_segments, segment_problem_inputs, truth_errors)
-from reconstruct.model import dense_jacobian, plus_active
-from reconstruct.projective import (absolute_quadric, camera_matrices, euclidean_from_projective,
+from reconstruct.geometry.model import dense_jacobian, plus_active
+from reconstruct.scan.projective import (absolute_quadric, camera_matrices, euclidean_from_projective,
                                     projective_from_euclidean, projective_model, reconstruct_projective,
                                     upgrade_known_calibration, upgrade_right_angles, vanishing_point)
-from reconstruct.sfm import Camera
-from reconstruct.tracks import Segments, Tracks
+from reconstruct.scan.sfm import Camera
+from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 
 

@@ -27,13 +27,13 @@ from scipy.spatial.transform import Rotation
 
 from calib.io import read_image
 from calib.target import MM_PER_UNIT, parse_grid, parse_length_mm
-from reconstruct.align import align_similarity
-from reconstruct.model import TurntableModel, look_at
-from reconstruct.projection import project_p1, project_p2
-from reconstruct.rotations import (quat_from_matrix, quat_from_rotvec, quat_multiply, quat_normalize,
+from reconstruct.geometry.align import align_similarity
+from reconstruct.geometry.model import TurntableModel, look_at
+from reconstruct.geometry.projection import project_p1, project_p2
+from reconstruct.geometry.rotations import (quat_from_matrix, quat_from_rotvec, quat_multiply, quat_normalize,
                                    quat_plus, quat_to_matrix, rz)
-from reconstruct.sfm import Camera
-from reconstruct.tracks import Segments, Tracks, read_segments, read_tracks, write_segments, write_tracks
+from reconstruct.scan.sfm import Camera
+from reconstruct.features.tracks import Segments, Tracks, read_segments, read_tracks, write_segments, write_tracks
 
 # Each property is cheap; 60 examples apiece keeps the module to a few seconds.
 SETTINGS = settings(max_examples=60, deadline=None,

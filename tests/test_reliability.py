@@ -130,7 +130,7 @@ def test_free_motion_stops_at_the_minimum_a_start_at_the_truth_finds(seed):
     at the cost a polish started at the true points and motion ends at: its error is that of the
     estimator, not of stopping early or of another basin (measured over 230 draws of the 8-frame 4
     deg sphere: the largest gap 1.5e-6 of the cost)."""
-    from reconstruct.sfm import reconstruct
+    from reconstruct.scan.sfm import reconstruct
     scene = _scene("free", total_deg=32.0, noise_px=0.5, dropout=0.0)
     tracks, camera, sim = robustness.scan_case(scene, seed)
     options = robustness.scan_options(scene, "free")

@@ -9,13 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
-from reconstruct.report import write_calibration_report, write_scan_report
-from reconstruct.report import plots
-from reconstruct.report.page import GENERATOR, is_report_dir, write_report_dir
-from reconstruct.report.stats import (angle_errors_deg, arrow_scale, per_frame_rms_px, rms_mismatch_note,
+from reconstruct.output.report import write_calibration_report, write_scan_report
+from reconstruct.output.report import plots
+from reconstruct.output.report.page import GENERATOR, is_report_dir, write_report_dir
+from reconstruct.output.report.stats import (angle_errors_deg, arrow_scale, per_frame_rms_px, rms_mismatch_note,
                                       rms_px)
-from reconstruct.report.contract import parse_observations
-from reconstruct.report.table import format_cell, format_number
+from reconstruct.output.report.contract import parse_observations
+from reconstruct.output.report.table import format_cell, format_number
 
 SIGMA_PX = 0.3
 W, H = 640, 480
@@ -363,7 +363,7 @@ def test_degenerate_scan_still_reports_its_status(tmp_path):
 
 
 def test_status_colour_follows_usable():
-    from reconstruct.report.page import render_html
+    from reconstruct.output.report.page import render_html
     page = {"title": "t", "status": "ok", "usable": True}
     assert 'class="status ok"' in render_html(page)
     assert 'class="status bad"' in render_html(dict(page, status="converged", usable=False))
@@ -372,7 +372,7 @@ def test_status_colour_follows_usable():
 
 
 def test_history_traces_and_breaks():
-    from reconstruct.report.contract import history_breaks, history_traces
+    from reconstruct.output.report.contract import history_breaks, history_traces
     history = [{"iteration": 0, "round": 0, "stage": 0, "cost": 4.0, "rms_px": 2.0, "accepted": True},
                {"iteration": 1, "round": 0, "stage": 0, "cost": 1.0, "rms_px": 1.0, "err3d_affine": 3.0},
                {"iteration": 1, "round": 0, "stage": 1, "cost": 2.0, "rms_px": None,
@@ -386,7 +386,7 @@ def test_history_traces_and_breaks():
 
 
 def test_truth_that_does_not_match_the_track_ids_is_not_drawn():
-    from reconstruct.report.scan import UNRELATED_TRUTH, truth_in_estimate_frame
+    from reconstruct.output.report.scan import UNRELATED_TRUTH, truth_in_estimate_frame
     scan, _, _, _, truth = fake_scan(seed=2)
     track = np.array([p["track"] for p in scan["points"]])
     xyz = np.array([p["xyz"] for p in scan["points"]])

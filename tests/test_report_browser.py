@@ -22,7 +22,7 @@ import pytest
 
 from test_report import dot_image, fake_calibration, fake_scan, fake_segment_scan
 
-from reconstruct.report import write_calibration_report, write_scan_report
+from reconstruct.output.report import write_calibration_report, write_scan_report
 
 OUTPUT = Path(__file__).resolve().parent / "output" / "report_browser"
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

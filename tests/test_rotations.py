@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.rotations import (quat_conjugate, quat_from_matrix, quat_from_rotvec,
+from reconstruct.geometry.rotations import (quat_conjugate, quat_from_matrix, quat_from_rotvec,
                                    quat_from_scipy, quat_multiply, quat_normalize, quat_plus,
                                    quat_plus_jacobian, quat_to_matrix, quat_to_matrix_jacobian,
                                    quat_to_scipy, rotate, rotate_jacobian_quat, rz, rz_derivative,

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from reconstruct.scan_cli import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, main
+from reconstruct.scan.cli import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, main
 from turntable_sim.cli import main as sim_main
 
 
@@ -129,7 +129,7 @@ def test_help_and_console_script_exit_status(capsys):
     assert "exit status" in out and "--calibration" in out
     # the installed entry point: a usage error is one line and status 2 (one subprocess: ~9 s of
     # imports on the loaded test machine)
-    proc = subprocess.run([sys.executable, "-m", "reconstruct.scan_cli"], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "reconstruct.scan.cli"], capture_output=True, text=True)
     assert proc.returncode == EXIT_BAD_INPUT and len(proc.stderr.strip().splitlines()) == 1
 
 
@@ -180,7 +180,7 @@ def scan_points(out):
 
 
 def test_init_tomasi_kanade_reaches_the_structure_of_the_flat_start(sphere, tmp_path, capsys):
-    from reconstruct.align import align_similarity
+    from reconstruct.geometry.align import align_similarity
     common = [sphere / "tracks.csv", "--calibration", sphere / "truth.json", "--quiet"]
     assert run(common + ["--out", tmp_path / "plane"], capsys) == (EXIT_OK, "")
     assert run(common + ["--out", tmp_path / "tk", "--init", "tomasi-kanade"], capsys) == (EXIT_OK, "")

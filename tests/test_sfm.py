@@ -1,12 +1,12 @@
-"""Structure and motion from tracks (reconstruct.sfm) against the simulator's ground truth."""
+"""Structure and motion from tracks (reconstruct.scan.sfm) against the simulator's ground truth."""
 
 import numpy as np
 import pytest
 
-from reconstruct.align import align_similarity
-from reconstruct.sfm import (NO_PARALLAX, Camera, SfmOptions, camera_in_front, reconstruct,
+from reconstruct.geometry.align import align_similarity
+from reconstruct.scan.sfm import (NO_PARALLAX, Camera, SfmOptions, camera_in_front, reconstruct,
                              reflect_in_depth)
-from reconstruct.tracks import Tracks
+from reconstruct.features.tracks import Tracks
 from turntable_sim.presets import simulate
 
 # DESIGN.md's Cramér-Rao bound on the 3D RMS after similarity (sphere test, 8 frames, camera known)
@@ -112,8 +112,8 @@ def test_refined_camera_from_a_rough_guess():
     assert sig["f_px"] > 0 and sig["tilt_deg"] > 0
     # why: with another point holding the gauge, the delta method gives f and tilt the same sigma
     # but the distance another (measured 12.1 with the solve's point, 14.9 with point 10, on 1085)
-    from reconstruct.sfm import covariance_solve, fitted_noise
-    from reconstruct.uncertainty import derived_sigmas
+    from reconstruct.scan.sfm import covariance_solve, fitted_noise
+    from reconstruct.geometry.uncertainty import derived_sigmas
     m, p = res.model, res.params
     noise = fitted_noise(m, p, res.rejected)
     by_gauge = []
@@ -143,7 +143,7 @@ def test_outliers_are_rejected_and_dropouts_tolerated():
 def _negative_twin(model, params):
     """The mirror twin by hand: ``x -> diag(1, 1, -1) x`` in the camera frame with ``f`` (P1) or
     ``eta`` (P2) negated, built from table-frame reflections."""
-    from reconstruct.rotations import quat_from_matrix
+    from reconstruct.geometry.rotations import quat_from_matrix
     S, S_y = np.diag([1.0, 1.0, -1.0]), np.diag([1.0, -1.0, 1.0])
     out = params.copy()
     out.points[...] = params.points @ S_y
@@ -254,8 +254,8 @@ def test_free_motion_rotation_errors_follow_the_covariance_over_noise_draws():
     # rotation components is chi-square with 21 dof per draw when the solve is efficient and the
     # covariance honest. Whitening uses every mode, where the RMS angle error of 30 draws hangs on
     # one weak mode (one dof per draw: seeds 0-29 gave 1.36x by chance, 200 more draws 0.99x)
-    from reconstruct.rotations import quat_from_matrix, quat_to_matrix, rz
-    from reconstruct.sfm import _rotvecs, covariance_solve, fitted_noise
+    from reconstruct.geometry.rotations import quat_from_matrix, quat_to_matrix, rz
+    from reconstruct.scan.sfm import _rotvecs, covariance_solve, fitted_noise
     d2 = []
     for seed in range(12):
         tracks, camera, T, _, _ = sim_case(seed=seed, noise=0.5, step_deg=4.0)
@@ -276,9 +276,9 @@ def test_free_motion_rotation_errors_follow_the_covariance_over_noise_draws():
 
 
 def test_free_motion_angle_gradient_is_the_central_difference():
-    from reconstruct.rotations import quat_from_rotvec, quat_plus
-    from reconstruct.sfm import _rotvecs, mean_axis
-    from reconstruct.uncertainty import angle_about_axis_gradient_deg
+    from reconstruct.geometry.rotations import quat_from_rotvec, quat_plus
+    from reconstruct.scan.sfm import _rotvecs, mean_axis
+    from reconstruct.geometry.uncertainty import angle_about_axis_gradient_deg
     q = quat_from_rotvec(np.random.default_rng(1).normal(size=(5, 3)))
     axis = mean_axis(_rotvecs(q))
     h = 1e-6  # central differences: error ~h^2 times the third derivative, far below 1e-6 deg
@@ -313,8 +313,8 @@ def test_per_observation_whitening_equals_sigma_and_is_checked():
 
 @pytest.mark.parametrize("mode", ["turntable", "free"])
 def test_start_from_a_factorisation_reaches_the_flat_start_solution(mode):
-    from reconstruct.initialise import initial_params, problem_inputs
-    from reconstruct.lines import build_model
+    from reconstruct.scan.initialise import initial_params, problem_inputs
+    from reconstruct.scan.lines import build_model
     tracks, camera, _, P, _ = sim_case(seed=1, noise=0.5, step_deg=4.0)
     options = SfmOptions(mode=mode, reject_sigma=None)
     model = build_model(problem_inputs(tracks), "turntable" if mode == "turntable" else "rigid", "p2")
@@ -346,7 +346,7 @@ def test_start_with_the_wrong_layout_is_refused():
 
 @pytest.mark.parametrize("step", [30.0, -20.0])
 def test_pair_steps_recover_the_true_angles(step):
-    from reconstruct.sfm import compact, pair_step_angles
+    from reconstruct.scan.sfm import compact, pair_step_angles
     tracks, camera, T, _, _ = sim_case(seed=2, noise=0.0, step_deg=step, frames=8)
     theta = pair_step_angles(compact(tracks, 1.0), camera)
     # zero noise: the grid search refines to 0.01 deg, so the chained angles are off by at most
@@ -356,8 +356,8 @@ def test_pair_steps_recover_the_true_angles(step):
 
 
 def test_epipolar_cost_is_zero_at_the_true_step_only():
-    from reconstruct.rotations import quat_to_matrix
-    from reconstruct.sfm import compact, epipolar_cost
+    from reconstruct.geometry.rotations import quat_to_matrix
+    from reconstruct.scan.sfm import compact, epipolar_cost
     tracks, camera, _, _, _ = sim_case(seed=3, noise=0.0, step_deg=10.0, frames=2)
     d = compact(tracks, 1.0)
     both = np.intersect1d(d.ipoint[d.iframe == 0], d.ipoint[d.iframe == 1])
@@ -396,7 +396,7 @@ def test_free_motion_over_seven_degrees_is_ambiguous_in_depth_and_says_so():
 
 
 def test_usability_names_the_first_reason():
-    from reconstruct.sfm import usability
+    from reconstruct.scan.sfm import usability
     decided = {"chi2_gap": 50.0, "gap_rel": 0.9, "behind_discarded": 0}
     undecided = {"chi2_gap": 2.0, "gap_rel": 0.9, "behind_discarded": 0}
     stage = lambda v, superseded=False: {"n_frames": 8, "reflection": v, "superseded": superseded}

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reconstruct.sfm import Camera, SfmOptions, reconstruct
-from reconstruct.tracks import Tracks
+from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.features.tracks import Tracks
 
 DINO = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "oxford_dinosaur"
 

@@ -1,10 +1,10 @@
 """Pins the simulator's independent pinhole (cv2.projectPoints) to the estimator's forward model
-(reconstruct.model.TurntableModel): the same truth must give the same pixels."""
+(reconstruct.geometry.model.TurntableModel): the same truth must give the same pixels."""
 
 import numpy as np
 import pytest
 
-from reconstruct.model import TurntableModel
+from reconstruct.geometry.model import TurntableModel
 from turntable_sim.presets import simulate
 
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from reconstruct.tracking import (KltOptions, MonotonicityOptions, bandpass, bandpass_noise_gain,
+from reconstruct.features.tracking import (KltOptions, MonotonicityOptions, bandpass, bandpass_noise_gain,
                                   deadband_for_noise, detect_monotonicity_features,
                                   monotonicity_classes, quadratic_vertex, score_tracks,
                                   split_at_jumps, track_klt, track_monotonicity)
-from reconstruct.tracks import Tracks
+from reconstruct.features.tracks import Tracks
 
 AMPLITUDE = 60.0  # gray levels above/below the background of 128
 SIGMA_BLOB_PX = 2.0

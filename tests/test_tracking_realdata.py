@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reconstruct.tracking import MonotonicityOptions, track_klt, track_monotonicity
+from reconstruct.features.tracking import MonotonicityOptions, track_klt, track_monotonicity
 
 DINO = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "oxford_dinosaur"
 N_FRAMES = 6  # 10 degrees apart; enough for 3+ frame tracks and fast (~0.3 s KLT, ~1 s monotonicity)

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reconstruct.tracking import (MonotonicityOptions, deadband_for_noise, score_tracks, track_klt,
+from reconstruct.features.tracking import (MonotonicityOptions, deadband_for_noise, score_tracks, track_klt,
                                   track_monotonicity)
-from reconstruct.tracks import Tracks
+from reconstruct.features.tracks import Tracks
 
 simulate = pytest.importorskip("turntable_sim.presets").simulate
 

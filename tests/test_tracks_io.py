@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from reconstruct.tracks import (Segments, Tracks, read_segments, read_tracks, write_segments,
+from reconstruct.features.tracks import (Segments, Tracks, read_segments, read_tracks, write_segments,
                                 write_tracks)
 
 

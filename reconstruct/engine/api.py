@@ -11,7 +11,7 @@ from reconstruct.engine.normal import Structure, covariance_blocks, linearize
 from reconstruct.engine.options import SolveOptions
 from reconstruct.engine.result import USABLE, Covariance, Result
 from reconstruct.engine.schur import run_schur
-from reconstruct.problem import QUATERNION, LeastSquaresProblem, Params, block_slices
+from reconstruct.geometry.problem import QUATERNION, LeastSquaresProblem, Params, block_slices
 
 #: a quaternion block must have unit norm to this accuracy (Ceres' plus keeps, but does not
 #: restore, the norm; 1e-6 is far above rounding and far below any meaningful rotation error).
@@ -183,7 +183,8 @@ def solve(problem: LeastSquaresProblem, params0: Params, options: SolveOptions |
         try:
             if solver == "ceres":
                 from reconstruct.engine.ceres_solver import ceres_covariance
-                result.covariance = ceres_covariance(problem, x, options, used)
+                C_c, C_points = ceres_covariance(problem, x, options, used)
+                result.covariance = build_covariance(Layout(problem), C_c, C_points)
             else:
                 result.covariance = _schur_covariance(problem, x, options, used)
         except np.linalg.LinAlgError as err:

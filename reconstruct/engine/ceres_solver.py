@@ -23,12 +23,11 @@ from __future__ import annotations
 import numpy as np
 import pyceres
 
-from reconstruct.engine.api import build_covariance
 from reconstruct.engine.checks import check_evaluation
 from reconstruct.engine.history import Recorder
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.options import SolveOptions
-from reconstruct.problem import QUATERNION, LeastSquaresProblem, Params, block_slices
+from reconstruct.geometry.problem import QUATERNION, LeastSquaresProblem, Params, block_slices
 
 #: DENSE_QR for problems up to this many tangent parameters, SPARSE_NORMAL_CHOLESKY above.
 DENSE_MAX_PARAMETERS = 200
@@ -366,7 +365,8 @@ def run_ceres(problem: LeastSquaresProblem, x0: Params, options: SolveOptions, u
 
 def ceres_covariance(problem: LeastSquaresProblem, x: Params, options: SolveOptions, used: np.ndarray):
     """Covariance of the active parameters at ``x`` by ``pyceres.Covariance`` (tangent space, with the
-    loss applied as in the solve); raises ``np.linalg.LinAlgError`` when it is rank deficient."""
+    loss applied as in the solve): ``(C_c, C_points)`` as ``normal.covariance_blocks`` returns them, for
+    ``api.build_covariance``; raises ``np.linalg.LinAlgError`` when it is rank deficient."""
     layout = Layout(problem)
     cp, blocks, feed, keep = build(problem, x, options, used)
     # Tangent coordinates of each non-constant block in the reduced vector c (frames, globals) or in
@@ -414,4 +414,4 @@ def ceres_covariance(problem: LeastSquaresProblem, x: Params, options: SolveOpti
                     block = np.asarray(cov.get_covariance_block_tangent_space(a[0], b[0], cp))
                     C_points[a[2]][np.ix_(a[3], b[3])] = block
     del keep, feed
-    return build_covariance(layout, C_c, C_points)
+    return C_c, C_points

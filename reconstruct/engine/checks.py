@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct.problem import Evaluation, LeastSquaresProblem
+from reconstruct.geometry.problem import Evaluation, LeastSquaresProblem
 
 
 def check_evaluation(problem: LeastSquaresProblem, ev: Evaluation) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from reconstruct.problem import Params
+from reconstruct.geometry.problem import Params
 
 
 def rms(residuals: np.ndarray, used: np.ndarray) -> float:

@@ -1,4 +1,4 @@
-"""Tangent-space layout of a :class:`~reconstruct.problem.LeastSquaresProblem`.
+"""Tangent-space layout of a :class:`~reconstruct.geometry.problem.LeastSquaresProblem`.
 
 Each of the three parameter groups (points, frames, globals) has an *ambient* layout (the blocks of
 ``problem.py``) and a *tangent* layout: a Euclidean block keeps its size, a quaternion block has 3
@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct.problem import QUATERNION, LeastSquaresProblem, Params, block_slices
-from reconstruct.rotations import quat_plus, quat_plus_jacobian
+from reconstruct.geometry.problem import QUATERNION, LeastSquaresProblem, Params, block_slices
+from reconstruct.geometry.rotations import quat_plus, quat_plus_jacobian
 
 
 @dataclass

@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.loss import correction
-from reconstruct.problem import Evaluation, LeastSquaresProblem, Params
+from reconstruct.geometry.problem import Evaluation, LeastSquaresProblem, Params
 
 
 def segment_sums(index: np.ndarray, M: np.ndarray, n: int) -> np.ndarray:

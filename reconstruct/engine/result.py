@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reconstruct.problem import Params
+from reconstruct.geometry.problem import Params
 
 #: statuses whose parameters are usable (as Ceres' ``IsSolutionUsable``: converged or stopped early).
 USABLE = ("converged", "max_iterations")

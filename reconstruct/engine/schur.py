@@ -24,7 +24,7 @@ from reconstruct.engine.layout import Layout
 from reconstruct.engine.normal import (Structure, damping, gradient, jacobi_scale, linearize,
                                        robust_cost, solve_step)
 from reconstruct.engine.options import SolveOptions
-from reconstruct.problem import Evaluation, LeastSquaresProblem, Params
+from reconstruct.geometry.problem import Evaluation, LeastSquaresProblem, Params
 
 
 def finite(ev: Evaluation, used: np.ndarray) -> bool:

@@ -143,7 +143,7 @@ def parse_segment_observations(segment_observations) -> SegmentObservations:
     ----------
     segment_observations : mapping with ``frame (M,)``, ``segment (M,)``, ``observed (M, 2, 2)``,
         ``predicted (M, 2, 2)`` and ``rejected (M, 2)`` (array-likes;
-        ``reconstruct.lines.LineResult.segment_observations()``).
+        ``reconstruct.scan.lines.LineResult.segment_observations()``).
 
     Raises
     ------

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.problem import Block, Evaluation, LeastSquaresProblem, Params
-from reconstruct.rotations import skew
+from reconstruct.geometry.problem import Block, Evaluation, LeastSquaresProblem, Params
+from reconstruct.geometry.rotations import skew
 
 BAL_POINT_BLOCKS = (Block("point", 3),)
 BAL_CAMERA_BLOCKS = (Block("rotation", 3), Block("translation", 3), Block("intrinsics", 3))

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct.factorization.oliensis_werman import (_motion_constraints, _shift_matrix,
+from reconstruct.scan.factorization.oliensis_werman import (_motion_constraints, _shift_matrix,
                                                        _structure, _translational_flows,
                                                        factor_shift_matrix, has_rank_gap,
                                                        homogeneous, line_frames, line_weights,

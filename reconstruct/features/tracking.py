@@ -1,7 +1,7 @@
 """Point-feature tracking through an image sequence: the monotonicity operator and pyramidal KLT.
 
 Both trackers take a sequence of grayscale images and return a :class:`TrackingResult` whose
-``tracks`` are the flat arrays of :class:`reconstruct.tracks.Tracks` (``frame (N,)``, ``track (N,)``,
+``tracks`` are the flat arrays of :class:`reconstruct.features.tracks.Tracks` (``frame (N,)``, ``track (N,)``,
 ``uv (N, 2)`` in pixels, origin at the centre of the top-left pixel). A track never has gaps: it
 ends at the first frame where its feature is not found again.
 
@@ -55,7 +55,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from reconstruct.tracks import Tracks
+from reconstruct.features.tracks import Tracks
 
 OK = "ok"
 TOO_FEW_FRAMES = "too_few_frames"

@@ -13,8 +13,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from reconstruct.report.contract import Observations, SegmentObservations, history_breaks, history_traces
-from reconstruct.report.stats import angle_errors_deg, arrow_scale, frame_rms, rms_px
+from reconstruct.output.report.contract import Observations, SegmentObservations, history_breaks, history_traces
+from reconstruct.output.report.stats import angle_errors_deg, arrow_scale, frame_rms, rms_px
 
 DPI = 100
 

@@ -6,15 +6,15 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.align import align_similarity
-from reconstruct.report import plots
-from reconstruct.report.calibration import image_size_of
-from reconstruct.report.contract import (angle_sigmas_deg, angles_array, as_points, parse_history,
+from reconstruct.geometry.align import align_similarity
+from reconstruct.output.report import plots
+from reconstruct.output.report.calibration import image_size_of
+from reconstruct.output.report.contract import (angle_sigmas_deg, angles_array, as_points, parse_history,
                                          parse_observations, parse_segment_observations, require_keys)
-from reconstruct.report.page import GENERATOR, write_report_dir
-from reconstruct.report.render3d import render_views
-from reconstruct.report.stats import image_rms_px, per_frame_rms_px, rms_mismatch_note, rms_px
-from reconstruct.report.table import SCAN_ROWS, parameter_rows
+from reconstruct.output.report.page import GENERATOR, write_report_dir
+from reconstruct.output.report.render3d import render_views
+from reconstruct.output.report.stats import image_rms_px, per_frame_rms_px, rms_mismatch_note, rms_px
+from reconstruct.output.report.table import SCAN_ROWS, parameter_rows
 
 #: keys a scan result must have (the rest of scan.json is shown when present).
 SCAN_KEYS = ("rms_px", "iterations", "history", "points")

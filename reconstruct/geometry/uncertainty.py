@@ -8,12 +8,16 @@ calibration (calib.json's ``sigma``) and turntable SfM (scan.json's ``sigma``).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from reconstruct.engine import Result
-from reconstruct.model import TurntableModel
-from reconstruct.problem import Params, block_slices
-from reconstruct.rotations import tilt_deg_gradient
+from reconstruct.geometry.model import TurntableModel
+from reconstruct.geometry.problem import Params, block_slices
+from reconstruct.geometry.rotations import tilt_deg_gradient
+
+if TYPE_CHECKING:                     # the engine's Result is read, never built, here: no import upward
+    from reconstruct.engine import Result
 
 
 class Gradient:
@@ -110,7 +114,7 @@ def derived_sigmas(model: TurntableModel, params: Params, result: Result, scale:
 
 def angle_about_axis_gradient_deg(rotvec: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """Derivative of ``degrees(axis . rotvec(R))`` with respect to the Ceres quaternion tangent step
-    of ``R`` (``R' = Exp(2 d) R``, :func:`reconstruct.rotations.quat_plus`), ``(n, 3)``.
+    of ``R`` (``R' = Exp(2 d) R``, :func:`reconstruct.geometry.rotations.quat_plus`), ``(n, 3)``.
 
     ``rotvec(Exp(e) R) = phi + J_l^{-1}(phi) e`` to first order, with the inverse left Jacobian
     ``J_l^{-1}(phi) = I - [phi]x / 2 + (1 / a^2 - (1 + cos a) / (2 a sin a)) [phi]x^2``, ``a = |phi|``.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct.report.contract import Observations, SegmentObservations
+from reconstruct.output.report.contract import Observations, SegmentObservations
 
 
 def rms_px(residual_px: np.ndarray) -> float:

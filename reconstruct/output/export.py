@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from reconstruct.files import temp_beside
-from reconstruct.rotations import quat_from_matrix
+from reconstruct.output.files import temp_beside
+from reconstruct.geometry.rotations import quat_from_matrix
 
 #: COLMAP / nerfstudio pixel origin minus ours (corner vs centre of the top-left pixel).
 PIXEL_SHIFT = 0.5
@@ -56,7 +56,7 @@ def _camera_line(K, k, image_size) -> str:
 
 
 def colmap_text(result, image_names=None, colors=None) -> dict[str, str]:
-    """The COLMAP text model of an :class:`~reconstruct.sfm.SfmResult`.
+    """The COLMAP text model of an :class:`~reconstruct.scan.sfm.SfmResult`.
 
     Parameters
     ----------

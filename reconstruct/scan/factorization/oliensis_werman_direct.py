@@ -36,7 +36,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from reconstruct.factorization.oliensis_werman import (_motion_constraints, _rotational_flows,
+from reconstruct.scan.factorization.oliensis_werman import (_motion_constraints, _rotational_flows,
                                                        _shift_matrix, _structure,
                                                        _translational_flows,
                                                        factor_shift_matrix, has_rank_gap,

@@ -37,7 +37,7 @@
 
 Frames are the distinct ``frame`` ids of the tracks (a frame id without observations has no angle);
 points are the tracks with at least two observations. Gauge freedoms are fixed with
-:func:`reconstruct.model.recommended_masks`.
+:func:`reconstruct.geometry.model.recommended_masks`.
 """
 
 from __future__ import annotations
@@ -47,16 +47,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from reconstruct.align import align_affine, align_projective, align_similarity
+from reconstruct.geometry.align import align_affine, align_projective, align_similarity
 from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.api import rejection_sigma, robust_sigma
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.loss import LOSSES, correction
-from reconstruct.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
-from reconstruct.problem import Params
-from reconstruct.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, rz, skew
-from reconstruct.tracks import Tracks
-from reconstruct.uncertainty import Gradient, angle_about_axis_gradient_deg, derived_sigmas
+from reconstruct.geometry.model import TurntableModel, look_at, recommended_masks, sqrt_info_point
+from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix, rz, skew
+from reconstruct.features.tracks import Tracks
+from reconstruct.geometry.uncertainty import Gradient, angle_about_axis_gradient_deg, derived_sigmas
 
 MODES = ("turntable", "free")
 #: Huber and Cauchy scales (standard deviations) of 95 % asymptotic efficiency under Gaussian noise
@@ -918,7 +918,7 @@ def turn_to_convention(model: TurntableModel, params: Params) -> Params:
 def check_tracks(tracks) -> None:
     """Raise ``ValueError`` for tracks that cannot be reconstructed (not Tracks, none, < 3 frames)."""
     if not isinstance(tracks, Tracks):
-        raise ValueError(f"tracks must be reconstruct.tracks.Tracks, got {type(tracks).__name__}")
+        raise ValueError(f"tracks must be reconstruct.features.tracks.Tracks, got {type(tracks).__name__}")
     if len(tracks) == 0:
         raise ValueError("there are no tracks (no observations)")
     ids, counts = np.unique(tracks.track, return_counts=True)
@@ -1129,7 +1129,7 @@ def point_sigma_median(result: Result, sigma: float) -> float:
 
 
 #: why a quantity of turntable SfM with the camera estimated has no standard deviation: its value
-#: is set by the gauge (:func:`reconstruct.model.recommended_masks` holds point 0 and ``c``), not
+#: is set by the gauge (:func:`reconstruct.geometry.model.recommended_masks` holds point 0 and ``c``), not
 #: by the data, so a sigma of it would measure the gauge's choice
 CAMERA_GAUGE_REASONS = {
     "distance": "the overall scale is a gauge (the points, c and t scaled together, s and eta "
@@ -1154,7 +1154,7 @@ def gauge_reasons(model: TurntableModel) -> dict:
 
 def scan_sigmas(model: TurntableModel, params: Params, result: Result, sigma: float) -> dict | None:
     """Standard deviations of scan.json's quantities from ``result``'s covariance at the noise
-    ``sigma`` (:func:`fitted_noise`), by the delta method (:func:`reconstruct.uncertainty.
+    ``sigma`` (:func:`fitted_noise`), by the delta method (:func:`reconstruct.geometry.uncertainty.
     derived_sigmas`); 0 where a quantity is fixed (the gauge frame's angle, a known camera's globals),
     None for a quantity the gauge sets (:func:`gauge_reasons`) and without a covariance.
 
@@ -1238,13 +1238,13 @@ def usability(stages: list, behind: int, point_sigma: float, size: float) -> tup
 def check_start(start, state: "_Problem") -> None:
     """Raise ``ValueError`` unless ``start`` has the layout of the all-frames model of ``state``."""
     if not isinstance(start, Params):
-        raise ValueError(f"start must be reconstruct.problem.Params, got {type(start).__name__}")
+        raise ValueError(f"start must be reconstruct.geometry.problem.Params, got {type(start).__name__}")
     want = state.params
     for name in ("points", "frames", "globals_"):
         a, b = np.asarray(getattr(start, name)), getattr(want, name)
         if a.shape != b.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"start.{name} must be a finite {b.shape} array (the numbering of "
-                             f"reconstruct.sfm.compact, e.g. reconstruct.initialise.initial_params), "
+                             f"reconstruct.scan.sfm.compact, e.g. reconstruct.scan.initialise.initial_params), "
                              f"got shape {a.shape}")
 
 
@@ -1260,10 +1260,10 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     truth_points : (n, 3) true object points indexed by track id (NaN rows: none), optional:
         adds the 3D error after alignment to the history and the result.
     sqrt_info : (N, 2, 2) square-root information per row of ``tracks`` (e.g.
-        :func:`reconstruct.model.sqrt_info_line_endpoint` for segment endpoints), optional: replaces
+        :func:`reconstruct.geometry.model.sqrt_info_line_endpoint` for segment endpoints), optional: replaces
         the isotropic ``sigma`` whitening. ``rms_px`` and ``median_error_px`` stay plain pixels.
     start : Params or None, a start for the model over all frames and points (numbered as
-        :func:`compact`; e.g. ``reconstruct.initialise.initial_params``): all frames are then solved
+        :func:`compact`; e.g. ``reconstruct.scan.initialise.initial_params``): all frames are then solved
         in one batch from it, without the flat start, the incremental scheme or the depth probe
         (rejection, truth metrics and the result as without).
 

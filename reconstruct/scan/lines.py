@@ -4,7 +4,7 @@ Each 3D segment is its two endpoints, two ordinary points of the problem. An end
 is whitened with ``C = c⊥ n nᵀ + c∥ d dᵀ`` (eq. 13-14; ``d`` the observed segment direction, ``n``
 its normal) and ``c∥ = C_PAR_RATIO c⊥`` (the paper: ``c∥ < 0.005 c⊥``), so a predicted endpoint
 is held firmly across the observed line and only weakly along it, and segments and point tracks
-are one kind of residual in one :class:`~reconstruct.model.TurntableModel`.
+are one kind of residual in one :class:`~reconstruct.geometry.model.TurntableModel`.
 
 >>> inputs = segment_problem_inputs(segments, tracks)                       # doctest: +SKIP
 >>> result = reconstruct_segments(inputs, camera, LineSfmOptions("turntable"),
@@ -33,13 +33,13 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from reconstruct.align import align_projective, align_similarity, apply_homogeneous
+from reconstruct.geometry.align import align_projective, align_similarity, apply_homogeneous
 from reconstruct.engine import SolveOptions, solve
-from reconstruct.export import write_all
-from reconstruct.model import TurntableModel, recommended_masks, sqrt_info_line_endpoint
-from reconstruct.problem import Params
-from reconstruct.sfm import Camera, camera_globals, plane_points, reflect_in_depth, scale_component
-from reconstruct.tracks import Segments, Tracks
+from reconstruct.output.export import write_all
+from reconstruct.geometry.model import TurntableModel, recommended_masks, sqrt_info_line_endpoint
+from reconstruct.geometry.problem import Params
+from reconstruct.scan.sfm import Camera, camera_globals, plane_points, reflect_in_depth, scale_component
+from reconstruct.features.tracks import Segments, Tracks
 
 #: ``c∥ / c⊥`` of an endpoint observation: the paper requires ``< 0.005``; 0.001 keeps the slide of
 #: an endpoint along its line 1000x cheaper than a move across it while still anchoring it weakly.
@@ -124,9 +124,9 @@ def segment_problem_inputs(segments: Segments | None = None, tracks: Tracks | No
     if segments is None and tracks is None:
         raise ValueError("give segments, tracks or both")
     if segments is not None and not isinstance(segments, Segments):
-        raise ValueError(f"segments must be reconstruct.tracks.Segments, got {type(segments).__name__}")
+        raise ValueError(f"segments must be reconstruct.features.tracks.Segments, got {type(segments).__name__}")
     if tracks is not None and not isinstance(tracks, Tracks):
-        raise ValueError(f"tracks must be reconstruct.tracks.Tracks, got {type(tracks).__name__}")
+        raise ValueError(f"tracks must be reconstruct.features.tracks.Tracks, got {type(tracks).__name__}")
     if not (np.isfinite(sigma_px) and sigma_px > 0):
         raise ValueError(f"sigma_px must be a finite number > 0, got {sigma_px!r}")
     if not (0 <= c_par_ratio < MAX_C_PAR_RATIO):
@@ -171,7 +171,7 @@ def segments_from_point_pairs(tracks: Tracks) -> Segments:
     """The paper's section 8.3 test: successive points ``2s, 2s+1`` joined into segment ``s``,
     observed in the frames where both are seen."""
     if not isinstance(tracks, Tracks):
-        raise ValueError(f"tracks must be reconstruct.tracks.Tracks, got {type(tracks).__name__}")
+        raise ValueError(f"tracks must be reconstruct.features.tracks.Tracks, got {type(tracks).__name__}")
     key = {(int(f), int(t)): k for k, (f, t) in enumerate(zip(tracks.frame, tracks.track))}
     rows = [(f, t // 2, k, key[(f, t + 1)]) for (f, t), k in key.items()
             if t % 2 == 0 and (f, t + 1) in key]
@@ -249,7 +249,7 @@ def align_to_lines(est_ends, true_ends, est_points=None, true_points=None,
 
     Minimises the 3D distances of the transformed endpoints to the true (infinite) lines plus, when
     given, of the transformed points to the true points; starts from the endpoint-to-endpoint fit of
-    :mod:`reconstruct.align`.
+    :mod:`reconstruct.geometry.align`.
 
     Parameters
     ----------
@@ -346,7 +346,7 @@ class LineSfmOptions:
     max_iterations : int, LM iterations per robust round.
     reject_sigma : float or None, the engine's 3-sigma rejection (None: off).
     depth_check : bool, after ``depth_probe_iterations`` also try the depth-reversed solution
-        (:func:`reconstruct.sfm.reflect_in_depth`) and keep the lower cost.
+        (:func:`reconstruct.scan.sfm.reflect_in_depth`) and keep the lower cost.
     depth_probe_iterations : int
     solver : {"schur", "ceres", "auto"}
     truth_kind : {"similarity", "projective"}, the alignment of the per-iteration 3D error.
@@ -519,7 +519,7 @@ def image_metrics(inputs: ProblemInputs, model: TurntableModel) -> dict:
 def flat_start(inputs: ProblemInputs, model: TurntableModel, camera: Camera) -> Params:
     """The section 8 start: motion at rest (angles 0 / identity poses), every point on the
     constant-depth plane through the object origin, back-projected from its observation nearest
-    the middle frame (as :mod:`reconstruct.sfm` does for its first window)."""
+    the middle frame (as :mod:`reconstruct.scan.sfm` does for its first window)."""
     params = camera_globals(model, camera)
     R, t = model.cam_from_object(params)
     fid = inputs.frame_ids[inputs.iframe].astype(float)
@@ -535,7 +535,7 @@ def flat_start(inputs: ProblemInputs, model: TurntableModel, camera: Camera) -> 
 def gauge_masks(model: TurntableModel, params: Params):
     """Activity masks of the known-camera problem: ``recommended_masks(..., "sfm_known_camera")``
     for the turntable; for rigid motion frame 0's pose and the scale component of point 0
-    (:func:`reconstruct.sfm.scale_component`), the other frames' poses free."""
+    (:func:`reconstruct.scan.sfm.scale_component`), the other frames' poses free."""
     pa, fa, ga = recommended_masks(model, "sfm_known_camera", params)
     if model.motion == "rigid":
         fa[:] = True
@@ -551,7 +551,7 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
     Parameters
     ----------
     inputs : ProblemInputs from :func:`segment_problem_inputs`.
-    camera : reconstruct.sfm.Camera
+    camera : reconstruct.scan.sfm.Camera
     options : LineSfmOptions
     truth : LineTruth or None, adds ``err3d_*`` per iteration.
     start : Params or None, default :func:`flat_start`.
@@ -567,7 +567,7 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
     if not isinstance(inputs, ProblemInputs):
         raise ValueError(f"inputs must be ProblemInputs, got {type(inputs).__name__}")
     if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be reconstruct.sfm.Camera, got {type(camera).__name__}")
+        raise ValueError(f"camera must be reconstruct.scan.sfm.Camera, got {type(camera).__name__}")
     if inputs.n_frames < 2:
         raise ValueError(f"need observations in at least 2 frames, got {inputs.n_frames}")
     motion = "turntable" if options.mode == "turntable" else "rigid"
@@ -591,7 +591,7 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
             return LineResult(probe.status, probe.message, inputs, model, p0, probe.history, probe.iterations)
         direct = run(probe.params, options.max_iterations, options.reject_sigma)
         flipped = run(reflect_in_depth(model, probe.params), options.max_iterations, options.reject_sigma)
-        # the same margin as reconstruct.sfm: keep the reflection only when clearly better
+        # the same margin as reconstruct.scan.sfm: keep the reflection only when clearly better
         reflected = bool(flipped.usable and (not direct.usable or flipped.cost < direct.cost - max(
             1e-3 * direct.cost, 1e-8 * model.n_observations)))
         res = flipped if reflected else direct

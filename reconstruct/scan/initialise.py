@@ -6,8 +6,8 @@
 ``method`` is one of :data:`METHODS`:
 
 * ``"plane"``: the flat start of section 8 (every point on the constant-depth plane through the
-  object origin, motion at rest), as :func:`reconstruct.lines.flat_start` builds it from the
-  pieces of :mod:`reconstruct.sfm` (``camera_globals``, ``plane_points``);
+  object origin, motion at rest), as :func:`reconstruct.scan.lines.flat_start` builds it from the
+  pieces of :mod:`reconstruct.scan.sfm` (``camera_globals``, ``plane_points``);
 * ``"tomasi-kanade"``: weak-perspective point factorisation (``Tracks``);
 * ``"quan-kanade"``: line factorisation with affine cameras, upgraded to Euclidean with square
   pixels, endpoints by section XII-B (``Segments``);
@@ -30,7 +30,7 @@ of the known-camera problem is kept. Quan-Kanade's affine ambiguity is removed b
 upgrade and Oliensis-Werman's scale as above.
 
 Tomasi-Kanade takes partial tracks (a track missing from some frames; its rank-3 fit is made on the
-observed entries, :func:`reconstruct.factorization.tomasi_kanade.alternate`) when every frame sees
+observed entries, :func:`reconstruct.scan.factorization.tomasi_kanade.alternate`) when every frame sees
 4 tracks; Quan-Kanade partial segments when every frame sees 7 segments and every segment is seen
 in 3 frames. Oliensis-Werman needs every feature seen in every frame. Otherwise the status is
 ``"incomplete"`` and the message names the features and frames missing.
@@ -45,13 +45,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct.engine import SolveOptions, solve
-from reconstruct.factorization import oliensis_werman, quan_kanade, tomasi_kanade
-from reconstruct.lines import ProblemInputs, flat_start, gauge_masks, segment_problem_inputs
-from reconstruct.model import TurntableModel
-from reconstruct.problem import Params
-from reconstruct.rotations import quat_from_matrix
-from reconstruct.sfm import Camera, camera_globals
-from reconstruct.tracks import Segments, Tracks
+from reconstruct.scan.factorization import oliensis_werman, quan_kanade, tomasi_kanade
+from reconstruct.scan.lines import ProblemInputs, flat_start, gauge_masks, segment_problem_inputs
+from reconstruct.geometry.model import TurntableModel
+from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rotations import quat_from_matrix
+from reconstruct.scan.sfm import Camera, camera_globals
+from reconstruct.features.tracks import Segments, Tracks
 
 METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis")
 # the factorisations that take features missing from some frames, with the features each frame
@@ -105,14 +105,14 @@ class Initialisation:
 
 def problem_inputs(features) -> ProblemInputs:
     """The observations of ``features`` (``Tracks`` or ``Segments``) numbered as the engine's model
-    is: :func:`reconstruct.lines.segment_problem_inputs`, whose numbering of tracks equals
-    :func:`reconstruct.sfm.compact`'s (track ids and frame ids in increasing order, tracks with two
+    is: :func:`reconstruct.scan.lines.segment_problem_inputs`, whose numbering of tracks equals
+    :func:`reconstruct.scan.sfm.compact`'s (track ids and frame ids in increasing order, tracks with two
     or more observations)."""
     if isinstance(features, Tracks):
         return segment_problem_inputs(tracks=features)
     if isinstance(features, Segments):
         return segment_problem_inputs(segments=features)
-    raise ValueError("tracks must be reconstruct.tracks.Tracks or Segments, got "
+    raise ValueError("tracks must be reconstruct.features.tracks.Tracks or Segments, got "
                      f"{type(features).__name__}")
 
 
@@ -132,7 +132,7 @@ def check_model(model: TurntableModel, inputs: ProblemInputs) -> None:
                          f"{model.n_observations} observations) is not built from these tracks "
                          f"({inputs.n_points} points, {inputs.n_frames} frames, "
                          f"{inputs.ipoint.size} observations); build it with "
-                         "reconstruct.lines.build_model(problem_inputs(tracks))")
+                         "reconstruct.scan.lines.build_model(problem_inputs(tracks))")
 
 
 def observation_grid(model: TurntableModel):
@@ -417,7 +417,7 @@ def rms_px(model: TurntableModel, params: Params) -> float:
 
 def probe(model: TurntableModel, start: Params, iterations: int):
     """``iterations`` LM iterations of the known-camera problem over ``model``'s observations (masks
-    of :func:`reconstruct.lines.gauge_masks`; ``model`` itself is not changed)."""
+    of :func:`reconstruct.scan.lines.gauge_masks`; ``model`` itself is not changed)."""
     m = TurntableModel(model.ipoint, model.iframe, model.uv, n_points=model.n_points,
                        n_frames=model.n_frames, motion=model.motion, projection=model.projection,
                        sqrt_info=model.sqrt_info)
@@ -436,8 +436,8 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     tracks : Tracks (plane, tomasi-kanade, oliensis) or Segments (plane, quan-kanade, oliensis).
     camera : Camera, taken as known (its globals go into the start unchanged).
     model : TurntableModel over the observations of ``tracks`` numbered by :func:`problem_inputs`
-        (``reconstruct.lines.build_model(problem_inputs(tracks), motion, projection)``; for Tracks
-        this is also the numbering of ``reconstruct.sfm``), turntable or rigid motion.
+        (``reconstruct.scan.lines.build_model(problem_inputs(tracks), motion, projection)``; for Tracks
+        this is also the numbering of ``reconstruct.scan.sfm``), turntable or rigid motion.
     probe_iterations : int >= 1, LM iterations per candidate when a mirror ambiguity is resolved.
 
     Returns
@@ -451,7 +451,7 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be reconstruct.sfm.Camera, got {type(camera).__name__}")
+        raise ValueError(f"camera must be reconstruct.scan.sfm.Camera, got {type(camera).__name__}")
     if (not isinstance(probe_iterations, int) or isinstance(probe_iterations, bool)
             or probe_iterations < 1):
         raise ValueError(f"probe_iterations must be an integer >= 1, got {probe_iterations!r}")

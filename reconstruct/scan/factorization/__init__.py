@@ -9,7 +9,7 @@
 
 Each method takes plain arrays and returns a result dataclass with a ``status``.
 
-Import the functions from the submodules (``from reconstruct.factorization.quan_kanade import
+Import the functions from the submodules (``from reconstruct.scan.factorization.quan_kanade import
 quan_kanade``): the package does not re-export them, since each main function shares its module's
 name.
 """

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.problem import Block, Evaluation, LeastSquaresProblem, Params
+from reconstruct.geometry.problem import Block, Evaluation, LeastSquaresProblem, Params
 
 DIFFICULTY = {
     "lower": ("Misra1a", "Chwirut2", "Chwirut1", "Lanczos3", "Gauss1", "Gauss2", "DanWood", "Misra1b"),

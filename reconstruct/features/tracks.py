@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.files import temp_beside
+from reconstruct.output.files import temp_beside
 
 TRACK_COLUMNS = ("frame", "track", "u", "v")
 SEGMENT_COLUMNS = ("frame", "segment", "u1", "v1", "u2", "v2")

@@ -7,12 +7,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reconstruct.report import plots
-from reconstruct.report.contract import (angle_sigmas_deg, angles_array, parse_frame_image,
+from reconstruct.output.report import plots
+from reconstruct.output.report.contract import (angle_sigmas_deg, angles_array, parse_frame_image,
                                          parse_history, parse_observations, require_keys)
-from reconstruct.report.page import GENERATOR, write_report_dir
-from reconstruct.report.stats import per_frame_rms_px, rms_mismatch_note, rms_px
-from reconstruct.report.table import CALIBRATION_ROWS, parameter_rows
+from reconstruct.output.report.page import GENERATOR, write_report_dir
+from reconstruct.output.report.stats import per_frame_rms_px, rms_mismatch_note, rms_px
+from reconstruct.output.report.table import CALIBRATION_ROWS, parameter_rows
 
 #: keys a calibration result must have (the rest of calib.json is shown when present).
 CALIBRATION_KEYS = ("projection", "cx", "cy", "image_size", "tilt_deg", "distance", "angles_deg",

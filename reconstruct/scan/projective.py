@@ -9,11 +9,11 @@ a 3D projective transform (15 dof), of which frame 0 fixes 11; the other 4 are l
 * The images are normalised by a fixed 2D similarity ``(uv - pp) / f`` of the given (possibly only
   guessed) camera, purely for conditioning; the whitening is scaled by ``f`` so a unit residual is
   still one standard deviation. Projective recovery itself uses nothing of the calibration.
-* The start is the Euclidean flat start of :func:`reconstruct.lines.flat_start` written as
+* The start is the Euclidean flat start of :func:`reconstruct.scan.lines.flat_start` written as
   projective cameras (:func:`projective_from_euclidean`), so Euclidean and projective solves start
   from the same place and can be compared iteration by iteration (the paper's figure 13b).
 * Errors are measured after the best 3D projective alignment to the truth
-  (:func:`reconstruct.lines.align_to_lines` with ``kind="projective"``).
+  (:func:`reconstruct.scan.lines.align_to_lines` with ``kind="projective"``).
 * Upgrade with known calibration (:func:`upgrade_known_calibration`): the dual absolute quadric
   ``Q`` from ``P_j Q P_jᵀ ∝ I`` (normalised cameras of a calibrated camera), linear in ``Q``,
   rank 3 enforced, ``Q = G diag(1, 1, 1, 0) Gᵀ``; then :func:`euclidean_from_projective` refines the
@@ -29,15 +29,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reconstruct.align import apply_homogeneous
+from reconstruct.geometry.align import apply_homogeneous
 from reconstruct.engine import SolveOptions, solve
-from reconstruct.lines import (LineResult, LineSfmOptions, LineTruth, ProblemInputs, _rms1, _truth_pairs,
+from reconstruct.scan.lines import (LineResult, LineSfmOptions, LineTruth, ProblemInputs, _rms1, _truth_pairs,
                                align_to_lines, build_model, flat_start, perpendicular_px,
                                reconstruct_segments)
-from reconstruct.model import TurntableModel, recommended_masks
-from reconstruct.problem import Params
-from reconstruct.rotations import quat_from_matrix
-from reconstruct.sfm import Camera
+from reconstruct.geometry.model import TurntableModel, recommended_masks
+from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rotations import quat_from_matrix
+from reconstruct.scan.sfm import Camera
 
 OK = "ok"
 DEGENERATE = "degenerate"
@@ -133,7 +133,7 @@ def reconstruct_projective(inputs: ProblemInputs, camera: Camera, max_iterations
 
     Parameters
     ----------
-    inputs : ProblemInputs (:func:`reconstruct.lines.segment_problem_inputs`).
+    inputs : ProblemInputs (:func:`reconstruct.scan.lines.segment_problem_inputs`).
     camera : Camera used for the image normalisation and the flat start only.
     max_iterations : int, LM iterations.
     truth : LineTruth or None, adds the 3D errors after the best projective alignment per iteration.
@@ -151,7 +151,7 @@ def reconstruct_projective(inputs: ProblemInputs, camera: Camera, max_iterations
     if not isinstance(inputs, ProblemInputs):
         raise ValueError(f"inputs must be ProblemInputs, got {type(inputs).__name__}")
     if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be reconstruct.sfm.Camera, got {type(camera).__name__}")
+        raise ValueError(f"camera must be reconstruct.scan.sfm.Camera, got {type(camera).__name__}")
     if inputs.n_frames < 2:
         raise ValueError(f"need observations in at least 2 frames, got {inputs.n_frames}")
     model = projective_model(inputs, camera)
@@ -186,7 +186,7 @@ def reconstruct_projective(inputs: ProblemInputs, camera: Camera, max_iterations
     else:
         probe = run(start, depth_probe_iterations)
         direct, flipped = run(probe.params, max_iterations), run(reflect(probe.params), max_iterations)
-        # the margin of reconstruct.sfm: the reflection must explain the data clearly better
+        # the margin of reconstruct.scan.sfm: the reflection must explain the data clearly better
         better = flipped.usable and (not direct.usable or flipped.cost < direct.cost - max(
             1e-3 * direct.cost, 1e-8 * model.n_observations))
         res = flipped if better else direct

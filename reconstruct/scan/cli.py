@@ -20,15 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.export import export_files, write_all
-from reconstruct.initialise import INCOMPLETE, METHODS, initial_params, problem_inputs
-from reconstruct.lines import (LineSfmOptions, LineTruth, build_model, ply_line_set,
+from reconstruct.output.export import export_files, write_all
+from reconstruct.scan.initialise import INCOMPLETE, METHODS, initial_params, problem_inputs
+from reconstruct.scan.lines import (LineSfmOptions, LineTruth, build_model, ply_line_set,
                                reconstruct_segments, segment_problem_inputs)
-from reconstruct.sfm import MODES, Camera, SfmOptions, match_tracks, reconstruct
-from reconstruct.tracking import KltOptions, track_klt, track_monotonicity
-from reconstruct.tracks import Tracks, read_segments, read_tracks, write_tracks
-from reconstruct.images import list_images, read_images
-from reconstruct.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
+from reconstruct.scan.sfm import MODES, Camera, SfmOptions, match_tracks, reconstruct
+from reconstruct.features.tracking import KltOptions, track_klt, track_monotonicity
+from reconstruct.features.tracks import Tracks, read_segments, read_tracks, write_tracks
+from reconstruct.features.images import list_images, read_images
+from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
 
 PROG = "turntable-scan"
 TRACKERS = ("klt", "monotonicity")
@@ -55,7 +55,7 @@ start (--init):
 line segments (--segments segments.csv, header frame,segment,u1,v1,u2,v2):
   segments, with INPUT (a tracks.csv) optional, reconstructed together (sections 5, 8.3) with
   the camera known: needs --calibration; no --refine-camera, no image folder.
-  Outputs scan.json (reconstruct.lines.LineResult.to_json: angles_deg, rms_px, perp_rms_px,
+  Outputs scan.json (reconstruct.scan.lines.LineResult.to_json: angles_deg, rms_px, perp_rms_px,
   points, segments [{{segment, xyz1, xyz2}}], history) and points.ply (points and segment
   endpoints with an edge element per segment); --report draws the segments. --init: plane,
   oliensis or quan-kanade (segments alone).
@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--image-size", type=_image_size, metavar="WxH",
                     help="frame size in pixels (tracks.csv input without a calibration)")
     ap.add_argument("--truth", metavar="FILE", help="truth.json of turntable-sim: 3D error per iteration")
-    ap.add_argument("--report", metavar="DIR", help="HTML report folder (reconstruct.report)")
+    ap.add_argument("--report", metavar="DIR", help="HTML report folder (reconstruct.output.report)")
     ap.add_argument("--refine-camera", action="store_true", help="also estimate the calibrated camera")
     ap.add_argument("--guess-tilt", type=_angle, default=GUESS_TILT_DEG, metavar="DEG",
                     help=f"tilt of the default camera guess (default {GUESS_TILT_DEG:g})")
@@ -333,7 +333,7 @@ def run_segments(args) -> int:
     Path(args.out).mkdir(parents=True, exist_ok=True)
     write_all(args.out, files)
     if args.report:
-        from reconstruct.report import write_scan_report
+        from reconstruct.output.report import write_scan_report
         write_scan_report(args.report, {k: v for k, v in scan.items() if v is not None},
                           res.point_observations(), segments=res.segments_xyz(),
                           camera_centres_in_obj=res.camera_centres_in_obj(), truth=report_truth,
@@ -377,7 +377,7 @@ def run(args) -> int:
                          progress=not args.quiet)
     start = None
     if args.init != "plane":
-        # free motion with the camera refined is solved under P1 in reconstruct.sfm
+        # free motion with the camera refined is solved under P1 in reconstruct.scan.sfm
         projection = "p1" if args.mode == "free" and refine else options.projection
         model = build_model(problem_inputs(tracks), "turntable" if args.mode == "turntable"
                             else "rigid", projection)
@@ -404,7 +404,7 @@ def run(args) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     write_all(out_dir, files)
     if args.report:
-        from reconstruct.report import write_scan_report
+        from reconstruct.output.report import write_scan_report
         scan = {k: v for k, v in result.to_json().items() if v is not None}
         write_scan_report(args.report, scan, result.observations(),
                           camera_centres_in_obj=result.camera_centres_in_obj(), truth=report_truth)
@@ -414,7 +414,7 @@ def run(args) -> int:
 
 
 def tracks_csv_text(tracks: Tracks) -> str:
-    """The ``tracks.csv`` text of :func:`reconstruct.tracks.write_tracks` (written to a scratch
+    """The ``tracks.csv`` text of :func:`reconstruct.features.tracks.write_tracks` (written to a scratch
     folder, so the scan's outputs can be committed together)."""
     with tempfile.TemporaryDirectory() as scratch:
         path = Path(scratch) / "tracks.csv"

@@ -20,8 +20,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from reconstruct.report.contract import finite_or_none
-from reconstruct.report.table import format_cell
+from reconstruct.output.report.contract import finite_or_none
+from reconstruct.output.report.table import format_cell
 
 GENERATOR = "turntable-sfm report"
 
