@@ -5,6 +5,8 @@
     .venv/bin/python bench/calibration.py efficiency   # seeded noise draws vs the covariance (tracks and images)
     .venv/bin/python bench/calibration.py boofcv       # the real BoofCV dot photos, hand-held mode
     .venv/bin/python bench/calibration.py centres      # per-dot systematic centre error on rendered frames
+    .venv/bin/python bench/calibration.py models       # camera models: BoofCV chessboard and dots vs OpenCV,
+                                                       # cross-validation, a flat grid on a turntable
 
 Each prints Markdown tables on stdout (and a JSON line per measurement on stderr with ``--json``).
 Rigs: the paper's ``szeliski93-calib`` preset (7x7 grid, 19 mm pitch, 48 frames over 90 degrees,
@@ -32,8 +34,11 @@ from turntable_sim.presets import simulate
 TARGET = DotGrid(7, 7, 19.0, 9.5)
 RIGS = {"szeliski93-calib": {}, "wide 640x480": dict(f_px=450.0, distance=300.0, tilt_deg=135.0)}
 IMAGE_NOISE = 0.5
-BOOFCV = (Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "boofcv_sony_dsc_hx5v"
-          / "Sony_DSC-HX5V_CircleRegular")
+BOOFCV_ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "boofcv_sony_dsc_hx5v"
+BOOFCV = BOOFCV_ROOT / "Sony_DSC-HX5V_CircleRegular"
+BOOFCV_CHESS = BOOFCV_ROOT / "Sony_DSC-HX5V_Chess"
+#: BoofCV's own calibration of the chessboard photos (its intrinsic.yaml)
+BOOFCV_CHESS_RESULT = {"fx": 701.01, "fy": 698.65, "cx": 308.46, "cy": 246.84}
 EMIT_JSON = False
 
 
@@ -412,10 +417,161 @@ def boofcv() -> None:
     print(table(["method", "frames", "f px", "cx px", "cy px", "k1", "k2", "RMS px", "rejected", "time s"], rows))
 
 
+def chessboard_observations(folder: Path, inner=(6, 4), square_mm=30.0):
+    """``cv2.findChessboardCornersSB`` corners of every photo as :class:`GridObservations` of an
+    ``inner`` (rows x cols) lattice (a DotGrid stands for the corner lattice; no eccentricity), and
+    the seconds it took. Rows and columns follow OpenCV's order (``patternSize = (cols, rows)``)."""
+    paths = list_images(folder)
+    rows, cols = inner
+    target = DotGrid(rows, cols, square_mm, 0.5 * square_mm)
+    uv, status = [], []
+    t0 = time.perf_counter()
+    for p in paths:
+        gray = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows))
+        uv.append(corners.reshape(-1, 2).astype(float) if ok else np.full((rows * cols, 2), np.nan))
+        status.append("found" if ok else "not found")
+    size = gray.shape[::-1]
+    return GridObservations(target, size, np.array(uv), status, [str(p) for p in paths]), \
+        time.perf_counter() - t0
+
+
+def opencv_same_model(obs: GridObservations, model: str, frames=None):
+    """``cv2.calibrateCamera`` on the same observations with the camera model's parameters free
+    (OPENCV: k3 fixed; RADIAL: square pixels, no tangential, k3 fixed), from OpenCV's own start."""
+    frames = [j for j in range(obs.n_images) if np.all(np.isfinite(obs.uv[j]))] if frames is None else frames
+    obj = [obs.target.points_in_obj().astype(np.float32) for _ in frames]
+    img = [obs.uv[j].astype(np.float32) for j in frames]
+    flags = cv2.CALIB_FIX_K3
+    if model == "RADIAL":
+        flags |= cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_ZERO_TANGENT_DIST
+    K0 = cv2.initCameraMatrix2D(obj, img, obs.image_size)
+    if model == "RADIAL":
+        K0[0, 0] = K0[1, 1] = 0.5 * (K0[0, 0] + K0[1, 1])
+        flags |= cv2.CALIB_USE_INTRINSIC_GUESS
+    t0 = time.perf_counter()
+    rms, K, dist, *_ = cv2.calibrateCamera(obj, img, obs.image_size, K0, np.zeros(5), flags=flags)
+    return {"K": K, "dist": dist.ravel(), "rms": rms, "time_s": time.perf_counter() - t0, "frames": frames}
+
+
+def _halves_row(label, js):
+    cv = js.get("cross_validation") or {}
+    if cv.get("status") != "ok":
+        return [label, cv.get("status", "–")] + ["–"] * 5
+    worst = cv["worst"]
+    focal = next(n for n in ("fx", "f", "f_px") if n in cv["params"])
+    w = cv["params"][focal]
+    return [label, fmt(cv["rms_z"], 2), f"{worst} ({cv['params'][worst]['z']:+.1f})",
+            f"{w['diff']:+.2f}", f"{w['sigma_diff']:.2f}", f"{w['sigma']:.2f}", f"{w['sigma_from_halves']:.2f}"]
+
+
+def models() -> None:
+    """Camera models on real photos and on a flat grid turning on a table (the issue's checks)."""
+    print(f"load: {' '.join(open('/proc/loadavg').read().split()[:3])}\n")
+    halves = []
+    if BOOFCV_CHESS.is_dir():
+        obs, t_det = chessboard_observations(BOOFCV_CHESS)
+        rows = []
+        t0 = time.perf_counter()
+        res = calibrate(obs, CalibrationOptions(motion="free", camera_model="OPENCV", correct_bias=False))
+        t_ours = time.perf_counter() - t0
+        js = res.to_json()
+        s = js["sigma"]
+        plain = calibrate(obs, CalibrationOptions(motion="free", camera_model="OPENCV", correct_bias=False,
+                                                  reject_sigma=None, cross_validate=False)).to_json()
+        cvr = opencv_same_model(obs, "OPENCV")
+        K, d = cvr["K"], cvr["dist"]
+        b = BOOFCV_CHESS_RESULT
+        rows.append(["ours OPENCV", f"{js['frames_used']}/{obs.n_images}"]
+                    + [f"{js[k]:.2f} ± {s[k]:.2f}" for k in ("fx", "fy", "cx", "cy")]
+                    + [f"{js['dist'][0]:.3f}", f"{js['dist'][1]:.3f}", fmt(js["rms_px"], 3), js["rejected"],
+                       f"{t_ours:.2f}"])
+        rows.append(["ours OPENCV, no 3σ rejection", f"{plain['frames_used']}/{obs.n_images}"]
+                    + [f"{plain[k]:.2f} ± {plain['sigma'][k]:.2f}" for k in ("fx", "fy", "cx", "cy")]
+                    + [f"{plain['dist'][0]:.3f}", f"{plain['dist'][1]:.3f}", fmt(plain["rms_px"], 3), 0, "–"])
+        rows.append(["OpenCV calibrateCamera (k3 fixed)", f"{len(cvr['frames'])}/{obs.n_images}",
+                     f"{K[0, 0]:.2f}", f"{K[1, 1]:.2f}", f"{K[0, 2]:.2f}", f"{K[1, 2]:.2f}",
+                     f"{d[0]:.3f}", f"{d[1]:.3f}", fmt(cvr["rms"], 3), "–", f"{cvr['time_s']:.2f}"])
+        rows.append(["BoofCV (intrinsic.yaml)", "13/13", *(f"{b[k]:.2f}" for k in ("fx", "fy", "cx", "cy")),
+                     "-0.256", "0.100", "–", "–", "–"])
+        ours = np.array([js[k] for k in ("fx", "fy", "cx", "cy")])
+        theirs = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+        print(f"### BoofCV chessboard (13 photos, 4x6 inner corners of 30 mm squares, "
+              f"findChessboardCornersSB {t_det:.1f} s), hand-held, OPENCV model\n")
+        print(table(["method", "frames", "fx", "fy", "cx", "cy", "k1", "k2", "RMS px", "rejected", "time s"], rows))
+        plain_d = np.array([plain[k] for k in ("fx", "fy", "cx", "cy")]) - theirs
+        print(f"\nours - OpenCV: fx fy cx cy {' '.join(f'{x:+.3f}' for x in ours - theirs)} px "
+              f"(without rejection {' '.join(f'{x:+.4f}' for x in plain_d)}); "
+              f"ours - BoofCV: {' '.join(f'{x:+.2f}' for x in ours - np.array(list(b.values())))} px; "
+              f"time ours / OpenCV {t_ours / cvr['time_s']:.0f}x; warnings: {js['warnings'] or 'none'}\n")
+        emit("models_chess", ours=ours, opencv=theirs, sigma=[s[k] for k in ("fx", "fy", "cx", "cy")],
+             cross_validation=js["cross_validation"], model_error=js["model_error"])
+        halves.append(_halves_row("chessboard, OPENCV", js))
+    if BOOFCV.is_dir():
+        target = DotGrid(8, 10, 25.0, 15.0)
+        obs = observe_images(read_images(list_images(BOOFCV)), target)
+        rows = []
+        for label, opts in (("P1, pp, k1 k2 (as before)", dict(projection="pinhole", estimate_pp=True,
+                                                                 distortion="k1k2")),
+                            ("RADIAL", dict(camera_model="RADIAL")),
+                            ("OPENCV", dict(camera_model="OPENCV"))):
+            res = calibrate(obs, CalibrationOptions(motion="free", **opts))
+            js = res.to_json()
+            s = js["sigma"]
+            rows.append([label, f"{js['frames_used']}/{obs.n_images}", f"{js['fx']:.2f} ± {s['f_px']:.2f}",
+                         f"{js['fy']:.2f}", f"{js['cx']:.2f} ± {s['cx']:.2f}", f"{js['cy']:.2f} ± {s['cy']:.2f}",
+                         fmt(js["rms_px"], 3), js["rejected"],
+                         "; ".join(f"{e['term']} {100 * e['explained']:.0f} %" for e in js["model_error"]
+                                   if e["significant"]) or "none"])
+            halves.append(_halves_row(f"dots, {label}", js))
+            emit("models_dots", label=label, calib={k: js[k] for k in ("fx", "fy", "cx", "cy", "dist", "rms_px")},
+                 cross_validation=js["cross_validation"], model_error=js["model_error"])
+        print("### BoofCV dot grid (6 photos), hand-held\n")
+        print(table(["model", "frames", "fx", "fy", "cx", "cy", "RMS px", "rejected", "missing terms"], rows))
+        print()
+    print("### Cross-validation: the two halves of the frames (alternate frames) calibrated apart\n")
+    print(table(["sequence, model", "RMS z over parameters", "worst (z)", "focal a - b px",
+                 "predicted σ of a - b", "σ focal (all frames)", "|a - b| / 2"], halves))
+    print()
+    flat_turntable()
+
+
+def flat_turntable() -> None:
+    """A flat grid turning on a table, exact projections of a square-pixel OpenCV camera plus
+    0.1 px noise: what OpenCV's default calibrateCamera returns against ours with OPENCV."""
+    rng = np.random.default_rng(0)
+    K = np.array([[520.0, 0, 330.0], [0, 520.0, 239.5], [0, 0, 1]])  # cy at the image centre
+    dist = np.array([-0.25, 0.08, 0.0, 0.0, 0.0])
+    target = DotGrid(7, 9, 30.0, 15.0)
+    from reconstruct.geometry.model import look_at
+    R_ct, t_ct = look_at([0.0, -400.0, 350.0])
+    uv = []
+    for j in range(24):
+        R = R_ct @ rz(np.radians(4.0 * j))
+        x, _ = cv2.projectPoints(target.points_in_obj(), cv2.Rodrigues(R)[0], t_ct, K, dist)
+        uv.append(x[:, 0] + 0.1 * rng.normal(size=x[:, 0].shape))
+    obs = GridObservations(target, (640, 480), np.array(uv), ["found"] * 24)
+    res = calibrate(obs, CalibrationOptions(motion="turntable", camera_model="OPENCV", correct_bias=False))
+    js = res.to_json()
+    cvr = opencv_same_model(obs, "OPENCV")
+    Kc = cvr["K"]
+    rows = [["truth", "520", "520", "330", "239.5", "–", "–"],
+            ["ours OPENCV", f"{js['fx']:.2f} ± {js['sigma']['fx']:.2f}", f"{js['fy']:.2f}",
+             f"{js['cx']:.2f} ± {js['sigma']['cx']:.2f}", f"{js['cy']:.2f}", fmt(js["rms_px"], 3),
+             ", ".join(js["unobservable"])],
+            ["OpenCV calibrateCamera (k3 fixed)", f"{Kc[0, 0]:.2f}", f"{Kc[1, 1]:.2f}", f"{Kc[0, 2]:.2f}",
+             f"{Kc[1, 2]:.2f}", fmt(cvr["rms"], 3), "(none flagged)"]]
+    print("### Flat 7x9 grid turning on a table (24 frames over 92 degrees, 0.1 px noise, simulated)\n")
+    print(table(["method", "fx", "fy", "cx", "cy", "RMS px", "unobservable"], rows))
+    emit("models_flat_turntable", ours=[js[k] for k in ("fx", "fy", "cx", "cy")],
+         opencv=[Kc[0, 0], Kc[1, 1], Kc[0, 2], Kc[1, 2]], unobservable=js["unobservable"])
+
+
 def main(argv=None) -> int:
     global EMIT_JSON
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("section", choices=("accuracy", "convergence", "efficiency", "boofcv", "centres", "all"))
+    ap.add_argument("section", choices=("accuracy", "convergence", "efficiency", "boofcv", "centres",
+                                        "models", "all"))
     ap.add_argument("--draws", type=int, default=100, help="track draws per rig (efficiency)")
     ap.add_argument("--image-draws", type=int, default=50, help="rendered draws per rig (efficiency)")
     ap.add_argument("--image-frames", type=int, default=8, help="frames per rendered draw (efficiency)")
@@ -429,7 +585,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="also print one JSON line per measurement on stderr")
     args = ap.parse_args(argv)
     EMIT_JSON = args.json
-    sections = ("accuracy", "convergence", "efficiency", "boofcv") if args.section == "all" else (args.section,)
+    sections = ("accuracy", "convergence", "efficiency", "boofcv", "models") if args.section == "all" \
+        else (args.section,)
     for s in sections:
         if s == "efficiency":
             efficiency(args.draws, args.image_draws, args.image_frames, args.image_supersample,

@@ -36,13 +36,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2 as chi2_dist
 
 from calib.detect import perspective_bias_px
 from calib.grid import REJECTED, GridLabels, fit_homography, local_spacing_px, off_homography, track_images
 from calib.target import DotGrid
+from reconstruct.geometry import cameras
 from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.loss import LOSSES
-from reconstruct.geometry.model import TurntableModel, recommended_masks
+from reconstruct.geometry.model import TurntableModel, dense_jacobian, recommended_masks
 from reconstruct.geometry.problem import Params, block_slices
 from reconstruct.geometry.rotations import quat_from_matrix, rz, tilt_deg_of_quat
 from reconstruct.geometry.uncertainty import derived_sigmas
@@ -106,6 +108,19 @@ class CalibrationOptions:
         reach the same estimate and covariance.
     metrics : dict name -> callable(model, params) -> float
         Extra per-iteration traces for the history (e.g. an error against a known truth).
+    camera_model : str or None
+        COLMAP's name of a camera model (any case: ``SIMPLE_PINHOLE``, ``PINHOLE``,
+        ``SIMPLE_RADIAL``, ``RADIAL``, ``OPENCV``, ``FULL_OPENCV``; :mod:`reconstruct.geometry.cameras`)
+        to estimate with OpenCV's projection instead of P1/P2 (``projection``, ``estimate_pp`` and
+        ``distortion`` then do not apply). What the sequence cannot determine is found from the
+        information matrix and held (:func:`unobservable`): on a turntable ``cy`` and the aspect
+        (``fy`` tied to ``fx``).
+    fix : tuple of str
+        Parameters of ``camera_model`` held at their start values (``fx = fy =`` the homographies'
+        focal length, the image centre, no distortion).
+    cross_validate : bool
+        Calibrate the two halves of the frames (alternate frames) apart and compare their
+        intrinsics with their predicted standard deviations (:func:`cross_validation`).
     """
 
     projection: str = "scaled"
@@ -125,6 +140,9 @@ class CalibrationOptions:
     f_init_px: float | None = None
     solver: str = "schur"
     metrics: dict = field(default_factory=dict)
+    camera_model: str | None = None
+    fix: tuple = ()
+    cross_validate: bool = True
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the first option out of range."""
@@ -144,6 +162,18 @@ class CalibrationOptions:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         if not (np.isfinite(self.bias_tolerance_px) and self.bias_tolerance_px > 0):
             raise ValueError(f"bias_tolerance_px must be > 0, got {self.bias_tolerance_px!r}")
+        if self.camera_model is not None:
+            self.camera_model = cameras.check_model(self.camera_model)
+            names = cameras.CAMERA_MODELS[self.camera_model]
+            unknown = [n for n in self.fix if n not in names]
+            if unknown:
+                raise ValueError(f"fix: {', '.join(map(str, unknown))} not a parameter of "
+                                 f"{self.camera_model} ({', '.join(names)})")
+            if self.estimate_pp or self.distortion != "none":
+                raise ValueError("with a camera model the model says what is estimated: give fix "
+                                 "(--fix) instead of estimate_pp / distortion")
+        elif self.fix:
+            raise ValueError("fix names parameters of a camera model: give camera_model (--model) too")
         if self.estimate_pp and self.motion == "turntable":
             raise ValueError("the principal point can be estimated only with free motion (a "
                              "hand-held grid): on a turntable the flat grid stays parallel to itself "
@@ -371,12 +401,14 @@ def initial_values(obs: GridObservations, frames: np.ndarray, options: Calibrati
 # -- the model -------------------------------------------------------------------------------------------
 
 def build_model(ipoint, iframe, uv, points_in_obj, n_frames: int, options: CalibrationOptions,
-                values: dict, sigma_px: float = 1.0):
+                values: dict, sigma_px: float = 1.0, fixed=()):
     """The calibration model and start parameters for the known ``points_in_obj (n, 3)``: fixed, gauge fixed as in
     :func:`reconstruct.geometry.model.recommended_masks`, principal point and distortion as optioned.
 
     ``values`` are P1 start values (:func:`initial_values`); P2 gets them converted
-    (``s = f / t_z``, ``eta = 1 / t_z``).
+    (``s = f / t_z``, ``eta = 1 / t_z``), a camera model too (``fx = fy = f``, no distortion).
+    With a camera model the parameters ``options.fix`` and ``fixed`` are inactive (``fy`` in
+    ``fixed``, from :func:`unobservable`: tied to ``fx``).
     """
     motion = MOTIONS[options.motion]
     n_points = len(points_in_obj)
@@ -384,15 +416,94 @@ def build_model(ipoint, iframe, uv, points_in_obj, n_frames: int, options: Calib
                         projection="p1", sigma_px=sigma_px)
     names = ("theta",) if motion == "turntable" else ("q_j", "t_j")
     params = p1.initial_params(points_in_obj, **{k: values[k] for k in names + ("q_cam_table", "c", "t", "f", "pp", "k")})
-    model, params = p1.to_projection(params, PROJECTIONS[options.projection])
+    if options.camera_model is not None:
+        model, params = p1.to_projection(params, "opencv", options.camera_model)
+    else:
+        model, params = p1.to_projection(params, PROJECTIONS[options.projection])
     point_active, frame_active, global_active = recommended_masks(model, "calibration", params)
     sl = block_slices(model.global_blocks)
-    global_active[sl["pp"]] = options.estimate_pp
-    global_active[sl["k"]] = [options.distortion in ("k1", "k1k2"), options.distortion == "k1k2"]
+    if options.camera_model is None:
+        global_active[sl["pp"]] = options.estimate_pp
+        global_active[sl["k"]] = [options.distortion in ("k1", "k1k2"), options.distortion == "k1k2"]
+    for name in (*options.fix, *fixed):
+        if not (name == "fy" and name in fixed):
+            global_active[sl[name]] = False
     model = TurntableModel(ipoint, iframe, uv, n_points=n_points, n_frames=n_frames, motion=motion,
-                           projection=model.projection, sigma_px=sigma_px, point_active=point_active,
+                           projection=model.projection, camera_model=model.camera_model,
+                           sigma_px=sigma_px, point_active=point_active,
                            frame_active=frame_active, global_active=global_active)
+    if "fy" in fixed:  # unobservable aspect: fy tied to fx
+        model, params = model.with_square_pixels(params)
     return model, params
+
+
+#: the order in which :func:`unobservable` holds parameters fixed, first the ones with the best
+#: prior (no rational, higher-order or tangential distortion; then the image centre), the focal
+#: lengths last
+FIX_FIRST = ("k6", "k5", "k4", "k3", "p2", "p1", "k2", "k1", "k", "cy", "cx", "fy", "fx", "f")
+#: a direction of the camera parameters whose information, relative to what it would be with every
+#: other parameter known, is below this is one the sequence cannot determine. The flat grid on a
+#: turntable gives ~1e-13 (an exact degeneracy, rounding), a hand-held grid of 6+ views > 1e-3;
+#: measured in tests/test_calib_models.py and bench/calibration.py models.
+UNOBSERVABLE_RTOL = 1e-8
+
+
+def intrinsic_information(model: TurntableModel, params: Params):
+    """Information of the active camera-model parameters: with the poses marginalised out (the
+    Schur complement of ``J^T J``) and with every other parameter known (their block of ``J^T J``).
+
+    Returns ``(S (k, k), alone (k, k), names (k,))``.
+    """
+    J = dense_jacobian(model, params)
+    sl = block_slices(model.global_blocks)
+    names = [n for n in model.camera_param_names if model.global_active[sl[n]][0]]
+    k = len(names)  # the camera-model blocks are the last globals, size 1 each
+    info = J.T @ J
+    alone = info[-k:, -k:]
+    if k == info.shape[0]:
+        return alone, alone, names
+    cross = info[:-k, -k:]
+    return alone - cross.T @ np.linalg.lstsq(info[:-k, :-k], cross, rcond=1e-14)[0], alone, names
+
+
+def unobservable(model: TurntableModel, params: Params, rtol: float = UNOBSERVABLE_RTOL) -> list:
+    """The camera-model parameters a sequence cannot determine, to hold.
+
+    From the information ``S`` of the active camera parameters with the poses marginalised out
+    (:func:`intrinsic_information`), scaled to unit diagonal by the information each would have
+    with all the others known: an eigenvalue below ``rtol`` is a combination the data leave free
+    (a flat grid turning on a table: ``cy``, and the aspect ``fy / fx`` with the tilt). Of the
+    parameters in its eigenvector (component > 0.2 of the largest), the first in
+    :data:`FIX_FIRST` is held and the check repeated: ``fy`` (or ``fx``) by tying ``fy`` to ``fx``
+    (square pixels, :meth:`TurntableModel.with_square_pixels`), any other at its start value.
+    ``model`` is left as it was.
+
+    Returns the names, in the order they were held (``"fy"`` for the tie); ``[]`` for P1/P2.
+    """
+    if model.projection != "opencv":
+        return []
+    out, original, mask = [], model, model.global_active.copy()
+    sl = block_slices(model.global_blocks)
+    try:
+        while True:
+            S, alone, names = intrinsic_information(model, params)
+            if not names:
+                return out
+            d = np.sqrt(np.diag(alone))
+            w, V = np.linalg.eigh(S / np.outer(d, d))
+            if w[0] >= rtol:
+                return out
+            v = np.abs(V[:, 0])
+            name = min((n for n, c in zip(names, v) if c > 0.2 * v.max()), key=FIX_FIRST.index)
+            if name in ("fx", "fy") and "fy" in names:
+                out.append("fy")
+                model, params = model.with_square_pixels(params)
+                sl = block_slices(model.global_blocks)
+            else:
+                out.append(name)
+                model.global_active[sl[name]] = False
+    finally:
+        original.global_active[:] = mask
 
 
 def eccentricity_bias_px(model: TurntableModel, params: Params, target: DotGrid) -> np.ndarray:
@@ -416,6 +527,7 @@ def with_observations(model: TurntableModel, uv) -> TurntableModel:
     """The same model (layout, masks, whitening) with other measured pixels ``uv (N, 2)``."""
     return TurntableModel(model.ipoint, model.iframe, uv, n_points=model.n_points,
                           n_frames=model.n_frames, motion=model.motion, projection=model.projection,
+                          camera_model=model.camera_model, square_pixels=model.square_pixels,
                           sqrt_info=model.sqrt_info, point_active=model.point_active,
                           frame_active=model.frame_active, global_active=model.global_active)
 
@@ -432,6 +544,157 @@ def solve_pass(model: TurntableModel, params: Params, options: CalibrationOption
         solver=options.solver, max_iterations=options.max_iterations, loss=options.loss,
         loss_scale=options.loss_scale_px, reject_sigma=options.reject_sigma if final else None, compute_covariance=final,
         metrics=metrics))
+
+
+# -- what the residuals and the halves say --------------------------------------------------------------
+
+#: candidate terms a model may lack, tested on the residuals by :func:`missing_terms`: a name and
+#: the general coefficients (reconstruct.geometry.cameras.FULL) it frees; of the radial terms only
+#: the lowest order the model does not estimate is tested
+MISSING_TERMS = (("fx != fy", ("fy",)), ("tangential distortion", ("p1", "p2")),
+                 ("radial distortion", ("k1",)), ("radial distortion of higher order", ("k2",)),
+                 ("radial distortion of higher order", ("k3",)))
+#: a missing term is reported when a refit with it would be significant at this level (chi-square
+#: of the cost decrease in units of sigma_hat^2) ...
+MISSING_TERM_P = 1e-6
+#: ... and explain at least this fraction of the residual sum of squares: on simulated and real
+#: sequences fitted with the right model the candidates explain < 1 % (bench/calibration.py models)
+MISSING_TERM_FRACTION = 0.05
+#: the halves' differences are inconsistent with their predicted sigma below this chi-square tail
+CROSS_VALIDATION_P = 1e-3
+
+
+def _estimated_directions(model: TurntableModel) -> np.ndarray:
+    """``(12, n)``: the combinations of OpenCV's coefficients (reconstruct.geometry.cameras.FULL) the model
+    estimates (``f`` of P1/P2 is ``fx + fy``: square pixels)."""
+    if model.projection == "opencv":
+        sl = block_slices(model.global_blocks)
+        all_names = model.camera_param_names
+        S = cameras.selection(model.camera_model, model.square_pixels)
+        return S[:, [i for i, n in enumerate(all_names) if model.global_active[sl[n]][0]]]
+    sl, a = block_slices(model.global_blocks), model.global_active
+    e = np.eye(len(cameras.FULL))
+    cols = [e[0] + e[1]] if a[sl["f" if model.projection == "p1" else "s"]][0] else []
+    cols += [e[2 + i] for i in range(2) if a[sl["pp"]][i]]
+    cols += [e[4 + i] for i in range(2) if a[sl["k"]][i]]
+    return np.array(cols).T.reshape(len(cameras.FULL), len(cols))
+
+
+def missing_terms(model: TurntableModel, params: Params, result: Result) -> list:
+    """Terms the camera model lacks that the residuals ask for (a score test on every observation,
+    the rejected ones included: a pattern the 3-sigma pass would hide as outliers).
+
+    Each candidate of :data:`MISSING_TERMS` that the model does not estimate is added, in the
+    linearisation at the solution, to the model's own parameters (OpenCV's projection with every
+    coefficient, :func:`reconstruct.geometry.cameras.project_opencv_jacobian`); the decrease of the sum of
+    squares of a linear refit with it, over the residual sum of squares after a refit without it,
+    is the fraction it explains; ``chi2`` is the decrease over ``sigma_hat^2``.
+
+    Returns a list of dicts: ``term``, ``params`` (names), ``chi2``, ``dof``, ``explained``
+    (fraction), ``fit`` (the coefficients' values in the refit), ``significant`` (chi2 beyond the
+    :data:`MISSING_TERM_P` level and explained >= :data:`MISSING_TERM_FRACTION`).
+    """
+    general, pg = model.to_projection(params, "opencv", "FULL_OPENCV")
+    n_full = len(cameras.FULL)
+    general.global_active[-n_full:] = True
+    J = dense_jacobian(general, pg)
+    r = general.evaluate(pg, jacobians=False).residuals.ravel()
+    B = _estimated_directions(model)
+    base = np.hstack([J[:, :-n_full], J[:, -n_full:] @ B])
+    Q = np.linalg.qr(base)[0]
+    r_perp = r - Q @ (Q.T @ r)
+    rss = float(r_perp @ r_perp)
+    rank = np.linalg.matrix_rank(B) if B.size else 0
+    out, radial_done = [], False
+    for term, names in MISSING_TERMS:
+        idx = [cameras.FULL.index(n) for n in names]
+        C = np.eye(n_full)[:, idx]
+        if np.linalg.matrix_rank(np.hstack([B, C])) < rank + len(idx):
+            continue  # (part of) it is estimated already
+        if term.startswith("radial"):
+            if radial_done:
+                continue
+            radial_done = True
+        Jc = J[:, -n_full:] @ C
+        Jc_perp = Jc - Q @ (Q.T @ Jc)
+        if np.linalg.norm(Jc_perp) <= 1e-9 * max(np.linalg.norm(Jc), 1e-300):
+            continue  # the sequence cannot see it
+        fit, *_ = np.linalg.lstsq(Jc_perp, r_perp, rcond=None)
+        # r is W (u - uv): the refit moves the coefficients by -fit
+        drop = float(np.sum((Jc_perp @ fit) ** 2))
+        chi2 = drop / result.sigma_hat ** 2
+        explained = drop / rss if rss > 0 else 0.0
+        out.append({"term": term, "params": list(names), "chi2": chi2, "dof": len(idx),
+                    "explained": explained,
+                    "fit": (pg.globals_[-n_full:][idx] - fit).tolist(),
+                    "significant": bool(chi2 > chi2_dist.isf(MISSING_TERM_P, len(idx))
+                                        and explained >= MISSING_TERM_FRACTION)})
+    return out
+
+
+def intrinsics_with_sigma(result: "CalibrationResult") -> dict:
+    """The estimated camera parameters of a usable result, ``{name: (value, sigma)}``: the camera
+    model's parameters (COLMAP names) or, for P1/P2, ``f_px``, ``cx``, ``cy``, ``k1``, ``k2``;
+    parameters held fixed are left out."""
+    m, p, sig = result.model, result.params, result.sigma
+    if m.projection == "opencv":
+        names = cameras.CAMERA_MODELS[m.camera_model]
+        held = set(result.unobservable) | set(result.options.fix)
+        return {n: (v, s) for n, v, s in zip(names, m.camera_params(p), sig["params"])
+                if s > 0 and n not in held}
+    K, dist = m.K(p), m.dist_coeffs(p)
+    values = {"f_px": (m.f_px(p), sig["f_px"]), "cx": (K[0, 2], sig["cx"]), "cy": (K[1, 2], sig["cy"]),
+              "k1": (dist[0], sig["dist"][0]), "k2": (dist[1], sig["dist"][1])}
+    return {n: v for n, v in values.items() if v[1] > 0}
+
+
+def cross_validation(observations: GridObservations, options: CalibrationOptions,
+                     result: "CalibrationResult") -> dict:
+    """Calibrate the two halves of the used frames (alternate frames: both span the motion) apart,
+    with the parameters the whole sequence held also held, and compare their camera parameters.
+
+    For each parameter estimated in both, ``z = (a - b) / sqrt(sigma_a^2 + sigma_b^2)``. With an
+    honest sigma ``z`` is a standard normal and ``|a - b| / 2`` estimates the whole sequence's
+    sigma (each half has about twice its variance). ``consistent``: ``sum z^2`` below the 0.1 %
+    tail of a chi-square with one degree per parameter (:data:`CROSS_VALIDATION_P`; the z of
+    correlated parameters are taken as independent, which the correlation of e.g. ``k1, k2``
+    makes a little lenient).
+
+    Returns a dict: ``halves`` (image indices), ``params`` {name: a, b, diff, sigma_diff, z,
+    sigma (the whole sequence's), sigma_from_halves}, ``rms_z``, ``p_value``, ``worst`` (the name
+    of the largest ``|z|``), ``consistent``; or ``{"halves", "status"}`` when a half cannot be calibrated.
+    """
+    frames = result.frames_used
+    halves = [frames[0::2], frames[1::2]]
+    opts = replace(options, cross_validate=False, min_frames=1,
+                   fix=tuple(options.fix) + tuple(result.unobservable))
+    fits = []
+    for half in halves:
+        keep = np.zeros(observations.n_images, bool)
+        keep[half] = True
+        uv = np.where(keep[:, None, None], observations.uv, np.nan)
+        fits.append(calibrate(replace(observations, uv=uv), opts))
+    out = {"halves": [h.tolist() for h in halves]}
+    if not all(f.usable for f in fits):
+        out["status"] = "; ".join(f"half {k}: {f.status} ({f.message})" for k, f in enumerate(fits)
+                                  if not f.usable)
+        return out
+    a, b = (intrinsics_with_sigma(f) for f in fits)
+    whole = intrinsics_with_sigma(result)
+    table = {}
+    for name in a:
+        if name not in b or name not in whole:
+            continue
+        diff = a[name][0] - b[name][0]
+        sd = float(np.hypot(a[name][1], b[name][1]))
+        table[name] = {"a": a[name][0], "b": b[name][0], "diff": diff, "sigma_diff": sd,
+                       "z": diff / sd, "sigma": whole[name][1], "sigma_from_halves": abs(diff) / 2}
+    z = np.array([v["z"] for v in table.values()])
+    p = float(chi2_dist.sf(np.sum(z ** 2), z.size)) if z.size else None
+    out.update(status="ok", params=table, rms_z=float(np.sqrt(np.mean(z ** 2))) if z.size else None,
+               p_value=p, worst=max(table, key=lambda n: abs(table[n]["z"])) if table else None,
+               consistent=bool(p is None or p >= CROSS_VALIDATION_P))
+    return out
 
 
 # -- the result -------------------------------------------------------------------------------------------
@@ -460,6 +723,12 @@ class CalibrationResult:
     sigma : dict, standard deviations (:func:`derived_sigmas`).
     off_homography : (n_images, rows*cols) bool or None, the labelled dots left out of the solve
         because they lie off their frame's robust homography (:func:`calib.grid.off_homography`).
+    unobservable : list of str, camera-model parameters held at their start values because the
+        sequence cannot determine them (:func:`unobservable`).
+    model_error : list of dict, the terms missing from the model tested on the residuals
+        (:func:`missing_terms`).
+    cross_validation : dict or None, :func:`cross_validation`.
+    warnings : list of str, model error and an overconfident sigma, in words.
     """
 
     status: str
@@ -478,6 +747,10 @@ class CalibrationResult:
     initial: dict = field(default_factory=dict)
     sigma: dict = field(default_factory=dict)
     off_homography: np.ndarray | None = None
+    unobservable: list = field(default_factory=list)
+    model_error: list = field(default_factory=list)
+    cross_validation: dict | None = None
+    warnings: list = field(default_factory=list)
 
     @property
     def usable(self) -> bool:
@@ -506,6 +779,21 @@ class CalibrationResult:
                 out[image] = np.sqrt(np.mean(e2[sel]))
         return out
 
+    def camera(self):
+        """``(name, params)``: the COLMAP camera model and its parameters in COLMAP's order; for
+        P1/P2 the smallest one holding the estimate (``SIMPLE_PINHOLE`` without distortion,
+        ``SIMPLE_RADIAL`` with ``k1``, ``RADIAL`` with ``k1, k2``)."""
+        m, p = self.model, self.params
+        if m.projection == "opencv":
+            return m.camera_model, m.camera_params(p)
+        sl = block_slices(m.global_blocks)
+        k_active = m.global_active[sl["k"]]
+        name = "RADIAL" if k_active[1] else "SIMPLE_RADIAL" if k_active[0] else "SIMPLE_PINHOLE"
+        full = m.full_intrinsics(p)
+        if name != "RADIAL":
+            full[4:] = 0.0  # the inactive k are zero
+        return name, cameras.params_from_full(name, full)
+
     def report_observations(self) -> dict:
         """The ``observations`` mapping of :func:`reconstruct.output.report.write_calibration_report`,
         frames numbered by image."""
@@ -518,7 +806,8 @@ class CalibrationResult:
         obs = self.observations
         W, H = obs.image_size
         out = {"status": self.status, "message": self.message, "usable": self.usable,
-               "projection": self.options.projection, "motion": self.options.motion,
+               "projection": "opencv" if self.options.camera_model else self.options.projection,
+               "motion": self.options.motion,
                "image_size": [W, H], "grid": {"rows": obs.target.rows, "cols": obs.target.cols,
                                                "pitch_mm": obs.target.pitch_mm,
                                                "dot_diameter_mm": obs.target.dot_diameter_mm},
@@ -546,9 +835,16 @@ class CalibrationResult:
         residual = np.linalg.norm(self.residuals_px(), axis=1)
         used = self.used()
         f = m.f_px(p)
+        name, values = self.camera()
+        dist = m.dist_coeffs(p).tolist()
         out.update({
-            "K": K.tolist(), "f_px": f, "s": f / t_ct[2], "eta": 1.0 / t_ct[2],
-            "cx": float(K[0, 2]), "cy": float(K[1, 2]), "dist": m.dist_coeffs(p).tolist() + [0.0],
+            "model": name, "params": values.tolist(),
+            "K": K.tolist(), "f_px": f, "fx": float(K[0, 0]), "fy": float(K[1, 1]),
+            "s": f / t_ct[2], "eta": 1.0 / t_ct[2],
+            "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+            "dist": dist + [0.0] * (5 - len(dist)),
+            "unobservable": list(self.unobservable), "cross_validation": self.cross_validation,
+            "model_error": self.model_error, "warnings": list(self.warnings),
             "R_cam_table": R_ct.tolist(), "q_cam_table": quat_from_matrix(R_ct).tolist(),
             "t": t_ct.tolist(), "c": np.asarray(c).tolist(),
             "tilt_deg": float(tilt_deg_of_quat(quat_from_matrix(R_ct))),
@@ -637,6 +933,10 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     values = initial_values(obs, frames, options)
     model, params = build_model(ipoint, iframe, uv_measured, obs.target.points_in_obj(), len(frames),
                                 options, values)
+    held = unobservable(model, params)
+    if held:
+        model, params = build_model(ipoint, iframe, uv_measured, obs.target.points_in_obj(),
+                                    len(frames), options, values, fixed=held)
     if 2 * len(ipoint) <= int(model.global_active.sum() + model.frame_active.sum()):
         return CalibrationResult("degenerate", f"{len(ipoint)} dots give {2 * len(ipoint)} residuals "
                                  f"for {int(model.global_active.sum() + model.frame_active.sum())} "
@@ -672,7 +972,7 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
         passes.append(last)
     out = CalibrationResult(last.status, last.message, **base, model=model, engine=last,
                             passes=passes, ipoint=ipoint, iframe=iframe, uv_measured=uv_measured,
-                            bias_px=bias, bias_passes=bias_passes, initial=values)
+                            bias_px=bias, bias_passes=bias_passes, initial=values, unobservable=held)
     if last.usable and not model.f_px(last.params) > 0:
         # the image of a plane is also fitted by the camera turned half round its axis with f < 0
         # (P1), or with the grid behind it (P2, eta < 0): a mirror solution, not a calibration
@@ -681,4 +981,18 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
                        "of a camera (gross outliers can pull it there)")
     elif last.usable:
         out.sigma = derived_sigmas(model, last.params, last)
+        out.model_error = missing_terms(model, last.params, last)
+        out.warnings += [f"the residuals have a pattern the model lacks: {e['term']} (a refit with "
+                         f"{', '.join(e['params'])} explains {100 * e['explained']:.0f} % of the "
+                         f"residual variance over all {model.n_observations} points, rejected ones "
+                         "included): model error, not outliers" for e in out.model_error
+                         if e["significant"]]
+        if options.cross_validate and len(frames) >= 2 * max(2, options.min_frames):
+            out.cross_validation = cross_validation(observations, options, out)
+            cv = out.cross_validation
+            if cv.get("consistent") is False:
+                out.warnings.append(
+                    f"the halves of the frames differ by {cv['rms_z']:.2g}x their predicted standard "
+                    f"deviation (worst {cv['worst']}): the reported sigma is overconfident by about "
+                    f"that factor")
     return out

@@ -15,6 +15,7 @@ from pathlib import Path
 from calib.calibrate import DISTORTIONS, MOTIONS, PROJECTIONS, CalibrationOptions, calibrate, observe_images
 from calib.io import commit, discard, list_images, read_images, stage_json, stage_opencv_yaml
 from calib.target import DotGrid, parse_grid, parse_length_mm
+from reconstruct.geometry.cameras import CAMERA_MODELS
 from reconstruct.engine.loss import LOSSES
 from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
 
@@ -63,6 +64,13 @@ def _positive(text):
     return v
 
 
+def _names(text):
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected parameter names separated by commas, got {text!r}")
+    return names
+
+
 def _count(text):
     try:
         v = int(text)
@@ -105,8 +113,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dot-diameter", type=_length, metavar="LENGTH",
                     help="dot diameter with unit (default half the pitch); used by the bias correction")
     ap.add_argument("--out", required=True, metavar="FILE", help="calib.json to write")
-    ap.add_argument("--projection", choices=tuple(PROJECTIONS), default="scaled",
+    ap.add_argument("--projection", choices=tuple(PROJECTIONS),
                     help="scaled: P2 (s, eta; default), pinhole: P1 (f, t_z)")
+    ap.add_argument("--model", type=str.upper, choices=tuple(CAMERA_MODELS), metavar="MODEL",
+                    help="a camera model with OpenCV's projection instead of P1/P2, COLMAP's names "
+                         "(any case): " + ", ".join(m.lower() for m in CAMERA_MODELS)
+                         + "; what the images cannot determine is held and named in calib.json "
+                           "'unobservable'")
+    ap.add_argument("--fix", type=_names, default=(), metavar="NAMES",
+                    help="parameters of --model held at their start values, comma-separated "
+                         "(e.g. k3,p1,p2; start: the homographies' f, the image centre, no distortion)")
     ap.add_argument("--motion", choices=tuple(MOTIONS), default="turntable",
                     help="turntable: one angle per frame (default); free: a 6-dof pose per frame")
     ap.add_argument("--estimate-pp", action="store_true",
@@ -139,7 +155,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _summary(calib: dict, out: str) -> str:
     sig = calib.get("sigma", {})
-    return (f"{PROG}: f {calib['f_px']:.6g} ± {sig.get('f_px', float('nan')):.2g} px, tilt "
+    nan = float("nan")
+    if calib["projection"] == "opencv":
+        focal = (f"{calib['model']}: fx {calib['fx']:.6g} ± {sig.get('fx', nan):.2g}, fy {calib['fy']:.6g} "
+                 f"± {sig.get('fy', nan):.2g}, cx {calib['cx']:.5g}, cy {calib['cy']:.5g} px"
+                 + (f" ({', '.join(calib['unobservable'])} unobservable: held)" if calib["unobservable"] else ""))
+    else:
+        focal = f"f {calib['f_px']:.6g} ± {sig.get('f_px', nan):.2g} px"
+    cv = calib.get("cross_validation") or {}
+    halves = f", halves differ by {cv['rms_z']:.2g} sigma" if cv.get("rms_z") is not None else ""
+    return (f"{PROG}: {focal}{halves}, tilt "
             f"{calib['tilt_deg']:.5g} deg, distance {calib['distance']:.6g}, RMS {calib['rms_px']:.3g} px, "
             f"worst {calib['worst_residual_px']:.3g} px, {calib['rejected']} rejected, "
             f"{calib['frames_used']}/{len(calib['frame_status'])} frames, wrote {out}")
@@ -161,7 +186,11 @@ def _check_outputs(args, inputs) -> None:
 
 
 def run(args) -> int:
-    options = CalibrationOptions(projection=args.projection, motion=args.motion,
+    if args.model and args.projection:
+        raise ValueError("--model is OpenCV's pinhole projection: leave out --projection "
+                         "(scaled and pinhole are the paper's P2 and P1)")
+    options = CalibrationOptions(projection=args.projection or "scaled", motion=args.motion,
+                                 camera_model=args.model, fix=args.fix,
                                  estimate_pp=args.estimate_pp, distortion=args.distortion,
                                  correct_bias=not args.no_bias_correction,
                                  min_frames=args.min_frames, f_init_px=args.f_init, loss=args.loss,
@@ -218,6 +247,8 @@ def run(args) -> int:
         commit(staged)
     finally:
         discard(staged)
+    for warning in calib["warnings"]:
+        print(f"{PROG}: warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(_summary(calib, args.out), file=sys.stderr)
     return EXIT_OK

@@ -45,7 +45,7 @@ def stage_opencv_yaml(path, calib: dict) -> str:
     ``path``; return the temporary name.
 
     Nodes: ``image_width``, ``image_height`` (int), ``camera_matrix`` (3x3 double),
-    ``distortion_coefficients`` (1x5 double, ``k1 k2 p1 p2 k3``), ``avg_reprojection_error``
+    ``distortion_coefficients`` (1x5 double, ``k1 k2 p1 p2 k3``; 1x8 with ``k4 k5 k6`` for FULL_OPENCV), ``avg_reprojection_error``
     (double, pixels): the names OpenCV's calibration sample writes and reads.
     """
     tmp = _temp_beside(path, ".yaml")

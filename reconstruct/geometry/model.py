@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import cameras
 from .problem import QUATERNION, Block, Evaluation, LeastSquaresProblem, Params, block_slices
 from .projection import project_p1, project_p1_jacobian, project_p2, project_p2_jacobian
 from .rotations import (quat_plus, quat_plus_jacobian, quat_to_matrix, quat_to_matrix_jacobian,
                         rotate_jacobian_quat, rz, tilt_deg_of_quat)
 
 MOTIONS = ("turntable", "rigid", "projective")
-PROJECTIONS = ("p1", "p2")
+PROJECTIONS = ("p1", "p2", "opencv")
 SCENARIOS = ("calibration", "sfm_known_camera", "sfm")
 # Observations per vectorized pass: small enough that the temporaries stay in cache (at 1M
 # observations one pass over everything was measured about 2x slower in CPU time).
@@ -43,6 +44,18 @@ GLOBAL_BLOCKS = {
     "p2": (Block("q_cam_table", 4, QUATERNION), Block("c", 3), Block("t_xy", 2), Block("s", 1),
            Block("eta", 1), Block("pp", 2), Block("k", 2)),
 }
+
+
+def global_blocks(projection: str, camera_model: str | None = None, square_pixels: bool = False) -> tuple:
+    """The global blocks of a projection: :data:`GLOBAL_BLOCKS` for P1 and P2; for ``"opencv"``
+    ``q_cam_table (4), c (3), t (3)`` and one size-1 block per parameter of the COLMAP
+    ``camera_model`` in its order (:data:`reconstruct.geometry.cameras.CAMERA_MODELS`; without ``fy`` with
+    ``square_pixels``, :func:`reconstruct.geometry.cameras.estimated_names`)."""
+    if projection != "opencv":
+        return GLOBAL_BLOCKS[projection]
+    names = cameras.estimated_names(camera_model, square_pixels)
+    return (Block("q_cam_table", 4, QUATERNION), Block("c", 3), Block("t", 3),
+            *(Block(name, 1) for name in names))
 
 
 # -- whitening ---------------------------------------------------------------------------------------
@@ -173,9 +186,15 @@ class TurntableModel(LeastSquaresProblem):
     motion : {"turntable", "rigid", "projective"}
         Frame blocks: ``theta`` (1, radians, ``R_j = Rz(theta)``, ``t_j = 0``); ``q_j`` (4, quaternion)
         and ``t_j`` (3); or ``M_j`` (9, row-major 3x3) and ``t_xy_j`` (2) of eq. 7.
-    projection : {"p1", "p2"}, default "p1" ("p2" for projective motion, which requires it).
-        Globals: ``q_cam_table (4), c (3), t (3), f (1), pp (2), k (2)`` for P1 and
-        ``q_cam_table (4), c (3), t_xy (2), s (1), eta (1), pp (2), k (2)`` for P2.
+    projection : {"p1", "p2", "opencv"}, default "p1" ("p2" for projective motion, which requires it).
+        Globals: ``q_cam_table (4), c (3), t (3), f (1), pp (2), k (2)`` for P1,
+        ``q_cam_table (4), c (3), t_xy (2), s (1), eta (1), pp (2), k (2)`` for P2 and
+        ``q_cam_table (4), c (3), t (3)`` then one block per parameter of ``camera_model`` for
+        ``"opencv"`` (OpenCV's pinhole projection, :mod:`reconstruct.geometry.cameras`).
+    camera_model : str, COLMAP's name of the camera model of ``"opencv"`` (default ``"OPENCV"``);
+        None for P1 and P2.
+    square_pixels : bool, ``"opencv"`` with a model that has ``fx, fy``: estimate one focal
+        length ``fx`` for both (no ``fy`` block).
     sigma_px : float or (N,), isotropic standard deviation in pixels (default 1).
     sqrt_info : (N, 2, 2), square-root information ``W`` per observation (exclusive with sigma_px);
         see :func:`sqrt_info_point` and :func:`sqrt_info_line_endpoint`.
@@ -185,8 +204,8 @@ class TurntableModel(LeastSquaresProblem):
     """
 
     def __init__(self, ipoint, iframe, uv, *, n_points=None, n_frames=None, motion="turntable",
-                 projection=None, sigma_px=None, sqrt_info=None, point_active=None,
-                 frame_active=None, global_active=None):
+                 projection=None, camera_model=None, square_pixels=False, sigma_px=None,
+                 sqrt_info=None, point_active=None, frame_active=None, global_active=None):
         if motion not in MOTIONS:
             raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
         if projection is None:
@@ -195,6 +214,10 @@ class TurntableModel(LeastSquaresProblem):
             raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
         if motion == "projective" and projection != "p2":
             raise ValueError("projective motion (eq. 7) uses projection 'p2'")
+        if projection == "opencv":
+            camera_model = cameras.check_model("OPENCV" if camera_model is None else camera_model)
+        elif camera_model is not None:
+            raise ValueError(f"a camera_model goes with projection 'opencv', not {projection!r}")
         uv = np.asarray(uv, dtype=float)
         if uv.ndim != 2 or uv.shape[1] != 2:
             raise ValueError(f"uv must have shape (N, 2), got {uv.shape}")
@@ -217,6 +240,8 @@ class TurntableModel(LeastSquaresProblem):
                              f"got shape {sqrt_info.shape}")
         self.motion = motion
         self.projection = projection
+        self.camera_model = camera_model
+        self.square_pixels = bool(square_pixels)
         self.uv = np.ascontiguousarray(uv)
         self.sqrt_info = np.ascontiguousarray(sqrt_info)
         isotropic = (np.all(sqrt_info[:, 0, 1] == 0) and np.all(sqrt_info[:, 1, 0] == 0)
@@ -224,35 +249,44 @@ class TurntableModel(LeastSquaresProblem):
         # isotropic whitening is a per-observation scalar: cheaper than a (N, 2, 2) product
         self._w_scalar = sqrt_info[:, 0, 0].copy() if isotropic else None
         if global_active is None:
-            global_active = self.default_global_active(motion, projection)
-        super().__init__(residual_dim=2, point_blocks=POINT_BLOCKS,
-                         frame_blocks=FRAME_BLOCKS[motion], global_blocks=GLOBAL_BLOCKS[projection],
+            global_active = self.default_global_active(motion, projection, camera_model, square_pixels)
+        super().__init__(residual_dim=2, point_blocks=POINT_BLOCKS, frame_blocks=FRAME_BLOCKS[motion],
+                         global_blocks=global_blocks(projection, camera_model, square_pixels),
                          n_points=n_points, n_frames=n_frames, ipoint=ipoint, iframe=iframe,
                          point_active=point_active, frame_active=frame_active,
                          global_active=global_active)
         self._gsl = block_slices(self.global_blocks)
         self._fsl = block_slices(self.frame_blocks)
+        if projection == "opencv":
+            # the camera model's parameters follow t, contiguous; S maps them to OpenCV's 12
+            self._intrinsics = slice(self._gsl["t"].stop, self.global_dim)
+            self._S = cameras.selection(camera_model, square_pixels)
 
     def subset(self, index) -> "TurntableModel":
         """The same model restricted to observations ``index`` (same points, frames, masks)."""
         return TurntableModel(self.ipoint[index], self.iframe[index], self.uv[index],
                               n_points=self.n_points, n_frames=self.n_frames, motion=self.motion,
-                              projection=self.projection, sqrt_info=self.sqrt_info[index],
+                              projection=self.projection, camera_model=self.camera_model,
+                              square_pixels=self.square_pixels, sqrt_info=self.sqrt_info[index],
                               point_active=self.point_active, frame_active=self.frame_active,
                               global_active=self.global_active)
 
     def __repr__(self):
-        return (f"TurntableModel(motion={self.motion!r}, projection={self.projection!r}, "
+        model = f", camera_model={self.camera_model!r}" if self.camera_model else ""
+        return (f"TurntableModel(motion={self.motion!r}, projection={self.projection!r}{model}, "
                 f"N={self.n_observations}, n_points={self.n_points}, n_frames={self.n_frames})")
 
     @staticmethod
-    def default_global_active(motion: str, projection: str) -> np.ndarray:
-        """Default global mask: everything but the distortion ``k``; nothing for projective motion
-        (its globals are the identity of eq. 7)."""
-        blocks = GLOBAL_BLOCKS[projection]
+    def default_global_active(motion: str, projection: str, camera_model: str | None = None,
+                              square_pixels: bool = False) -> np.ndarray:
+        """Default global mask: everything but the distortion ``k`` of P1 and P2 (the camera
+        model of ``"opencv"`` says what it estimates: all of its parameters); nothing for
+        projective motion (its globals are the identity of eq. 7)."""
+        blocks = global_blocks(projection, camera_model, square_pixels)
         sl = block_slices(blocks)
         mask = np.full(sum(b.size for b in blocks), motion != "projective")
-        mask[sl["k"]] = False
+        if projection != "opencv":
+            mask[sl["k"]] = False
         return mask
 
     # -- parameters ----------------------------------------------------------------------------------
@@ -306,7 +340,8 @@ class TurntableModel(LeastSquaresProblem):
 
         Defaults: ``xyz`` zeros, ``theta`` 0, ``q_j`` and ``q_cam_table`` identity, ``t_j``, ``c``,
         ``t``, ``t_xy``, ``pp``, ``k`` zero, ``M_j`` identity, ``f = s = 1``, ``eta`` 1 for projective
-        motion (eq. 7) else 0. A usable P1 start needs at least ``t`` (with ``t_z > 0``) and ``f``.
+        motion (eq. 7) else 0; for ``"opencv"`` ``f, fx, fy`` 1 and the rest 0. A usable P1 start
+        needs at least ``t`` (with ``t_z > 0``) and ``f``.
 
         Parameters
         ----------
@@ -320,6 +355,10 @@ class TurntableModel(LeastSquaresProblem):
         globals_[self._gsl["q_cam_table"].start] = 1.0
         if self.projection == "p1":
             globals_[self._gsl["f"]] = 1.0
+        elif self.projection == "opencv":
+            for name in ("f", "fx", "fy"):
+                if name in self._gsl:
+                    globals_[self._gsl[name]] = 1.0
         else:
             globals_[self._gsl["s"]] = 1.0
             globals_[self._gsl["eta"]] = 1.0 if self.motion == "projective" else 0.0
@@ -336,8 +375,11 @@ class TurntableModel(LeastSquaresProblem):
 
     # -- the forward model ---------------------------------------------------------------------------
     def _globals(self, g: np.ndarray):
-        """``q_cam_table, c, t (3; (t_x, t_y, 0) for P2), pp, k`` from the global vector."""
+        """``q_cam_table, c, t (3; (t_x, t_y, 0) for P2), pp, k`` from the global vector (for
+        ``"opencv"``: ``pp`` and ``k`` None, the intrinsics are :meth:`full_intrinsics`)."""
         sl = self._gsl
+        if self.projection == "opencv":
+            return g[sl["q_cam_table"]], g[sl["c"]], g[sl["t"]], None, None
         if self.projection == "p1":
             t3 = g[sl["t"]]
         else:
@@ -397,6 +439,8 @@ class TurntableModel(LeastSquaresProblem):
             ctx["t_j"] = self._frame_translations(params.frames)
         if self.projection == "p1":
             ctx["f"] = g[sl["f"]][0]
+        elif self.projection == "opencv":
+            ctx["full"] = self._S @ g[self._intrinsics]
         else:
             ctx["s"], ctx["eta"] = g[sl["s"]][0], g[sl["eta"]][0]
         out = [np.empty((n, 2)), np.empty((n, 3))]
@@ -429,6 +473,8 @@ class TurntableModel(LeastSquaresProblem):
         x_out[rows] = x
         if self.projection == "p1":
             u = project_p1(x, ctx["f"], ctx["pp"], ctx["k"])
+        elif self.projection == "opencv":
+            u = cameras.project_opencv(x, ctx["full"])
         else:
             u = project_p2(x, ctx["s"], ctx["eta"], ctx["pp"], ctx["k"])
         r_out[rows] = self._whiten(u - self.uv[rows], rows) if whiten else u
@@ -438,7 +484,12 @@ class TurntableModel(LeastSquaresProblem):
         # Whiten the derivatives of u first: every block is (d u / d x) times a chain, so
         # W (du/dx) X = (W du/dx) X and the wide blocks need no separate whitening pass.
         Jg = J_global[rows]
-        if self.projection == "p1":
+        if self.projection == "opencv":
+            du_dx, du_dfull = cameras.project_opencv_jacobian(x, ctx["full"])
+            A = self._whiten(du_dx, rows)
+            Jg[:, :, sl["t"]] = A
+            Jg[:, :, self._intrinsics] = self._whiten(du_dfull, rows) @ self._S
+        elif self.projection == "p1":
             du_dx, du_df, du_dk = project_p1_jacobian(x, ctx["f"], ctx["k"])
             A = self._whiten(du_dx, rows)
             Jg[:, :, sl["t"]] = A
@@ -449,8 +500,9 @@ class TurntableModel(LeastSquaresProblem):
             Jg[:, :, sl["t_xy"]] = A[:, :, :2]
             Jg[:, :, sl["s"]] = self._whiten(du_ds, rows)[:, :, None]
             Jg[:, :, sl["eta"]] = self._whiten(du_deta, rows)[:, :, None]
-        Jg[:, :, sl["pp"]] = self._whiten_identity(rows)
-        Jg[:, :, sl["k"]] = self._whiten(du_dk, rows)
+        if self.projection != "opencv":
+            Jg[:, :, sl["pp"]] = self._whiten_identity(rows)
+            Jg[:, :, sl["k"]] = self._whiten(du_dk, rows)
         # A d(R y)/dq_k = A (omega_k x x_rel) = (x_rel x A_i) . omega_k per row A_i of A
         Jg[:, :, sl["q_cam_table"]] = _times_matrix(_cross_rows(x_rel, A), ctx["omega_ct"])
         B = _times_matrix(A, R_ct)  # d r / d y
@@ -492,7 +544,7 @@ class TurntableModel(LeastSquaresProblem):
         """``(N,)`` bool: the observation's point lies in front of the camera (``z_cam > 0``)."""
         self.check_params(params)
         x = self._pass(params, jacobians=False, whiten=False)[1]
-        if self.projection == "p1":
+        if self.projection in ("p1", "opencv"):
             return x[:, 2] > 0
         # P2: the depth is 1/eta + z = (1 + eta z) / eta; eta = 0 is orthographic (all in front)
         eta = params.globals_[self._gsl["eta"]][0]
@@ -509,28 +561,76 @@ class TurntableModel(LeastSquaresProblem):
         """``(3,)`` translation of the camera from the table frame; for P2 ``(t_x, t_y, 1/eta)``
         (inf at ``eta = 0``)."""
         g = params.globals_
-        if self.projection == "p1":
+        if self.projection in ("p1", "opencv"):
             return g[self._gsl["t"]].copy()
         eta = g[self._gsl["eta"]][0]
         with np.errstate(divide="ignore"):
             return np.array([*g[self._gsl["t_xy"]], 1.0 / eta])
 
+    def full_intrinsics(self, params: Params) -> np.ndarray:
+        """OpenCV's 12 coefficients ``(fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6)``
+        (:data:`reconstruct.geometry.cameras.FULL`) of the camera, any projection (P2: ``f = s / eta``)."""
+        if self.projection == "opencv":
+            return self._S @ params.globals_[self._intrinsics]
+        f = self.f_px(params)
+        full = np.zeros(len(cameras.FULL))
+        full[:4] = f, f, *params.globals_[self._gsl["pp"]]
+        full[4:6] = params.globals_[self._gsl["k"]]
+        return full
+
+    @property
+    def camera_param_names(self) -> tuple:
+        """The camera-model blocks (``"opencv"``): COLMAP's names, less ``fy`` with square pixels."""
+        return cameras.estimated_names(self.camera_model, self.square_pixels)
+
+    def camera_params(self, params: Params) -> np.ndarray:
+        """All parameters of ``camera_model`` in COLMAP's order (``fy = fx`` with square pixels;
+        ``"opencv"`` only)."""
+        if self.projection != "opencv":
+            raise ValueError(f"projection {self.projection!r} has no camera model; see full_intrinsics")
+        return cameras.params_from_full(self.camera_model, self.full_intrinsics(params))
+
+    def with_square_pixels(self, params: Params):
+        """The same problem with one focal length: ``(model, params)`` without the ``fy`` block,
+        ``fx`` as it was (its activity kept, the other masks too)."""
+        if self.projection != "opencv" or self.square_pixels:
+            raise ValueError("with_square_pixels needs an 'opencv' model with fx and fy")
+        sl = self._gsl
+        keep = np.ones(self.global_dim, bool)
+        keep[sl["fy"]] = False
+        model = TurntableModel(self.ipoint, self.iframe, self.uv, n_points=self.n_points,
+                               n_frames=self.n_frames, motion=self.motion, projection="opencv",
+                               camera_model=self.camera_model, square_pixels=True,
+                               sqrt_info=self.sqrt_info, point_active=self.point_active.copy(),
+                               frame_active=self.frame_active.copy(),
+                               global_active=self.global_active[keep])
+        return model, Params(params.points.copy(), params.frames.copy(), params.globals_[keep])
+
     def f_px(self, params: Params) -> float:
-        """Focal length in pixels: ``f`` (P1) or ``s / eta`` (P2; inf at ``eta = 0``)."""
+        """Focal length in pixels: ``f`` (P1), ``s / eta`` (P2; inf at ``eta = 0``), ``fx`` (opencv)."""
         g = params.globals_
+        if self.projection == "opencv":
+            return float(self.full_intrinsics(params)[0])
         if self.projection == "p1":
             return float(g[self._gsl["f"]][0])
         with np.errstate(divide="ignore"):
             return float(g[self._gsl["s"]][0] / g[self._gsl["eta"]][0])
 
     def K(self, params: Params) -> np.ndarray:
-        """The equivalent ``(3, 3)`` pinhole matrix ``[[f, 0, cx], [0, f, cy], [0, 0, 1]]``."""
+        """The equivalent ``(3, 3)`` pinhole matrix ``[[f, 0, cx], [0, f, cy], [0, 0, 1]]``
+        (``fx, fy`` for ``"opencv"``)."""
+        if self.projection == "opencv":
+            return cameras.K_matrix(self.full_intrinsics(params))
         f = self.f_px(params)
         cx, cy = params.globals_[self._gsl["pp"]]
         return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
 
     def dist_coeffs(self, params: Params) -> np.ndarray:
-        """OpenCV distortion vector ``(k1, k2, 0, 0)``."""
+        """OpenCV distortion vector ``(k1, k2, 0, 0)`` (``"opencv"``: ``(k1, k2, p1, p2, k3)``,
+        and ``k4, k5, k6`` with FULL_OPENCV)."""
+        if self.projection == "opencv":
+            full = self.full_intrinsics(params)
+            return cameras.opencv_dist(full, 8 if self.camera_model == "FULL_OPENCV" else 5)
         return np.array([*params.globals_[self._gsl["k"]], 0.0, 0.0])
 
     def tilt_deg(self, params: Params) -> float:
@@ -559,15 +659,21 @@ class TurntableModel(LeastSquaresProblem):
         t = (t_j - R_j @ c) @ R_ct.T + self.t_cam_table(params)
         return R, t
 
-    def to_projection(self, params: Params, projection: str):
-        """The same camera in the other projection: ``f = s / eta``, ``t_z = 1 / eta``.
+    def to_projection(self, params: Params, projection: str, camera_model: str | None = None):
+        """The same camera in another projection: ``f = s / eta``, ``t_z = 1 / eta`` between P1 and
+        P2; P1 is OpenCV's with ``fx = fy = f``, ``(cx, cy) = pp``, ``k1, k2 = k`` (``"opencv"``
+        with ``camera_model``, default OPENCV). ValueError when the target cannot hold the camera
+        (``fx != fy`` or tangential terms in P1 or P2, :func:`reconstruct.geometry.cameras.params_from_full`).
 
-        Returns ``(model, params)``; the masks follow (``f`` <-> ``s``, ``t_z`` <-> ``eta``).
+        Returns ``(model, params)``; the masks follow (``f`` <-> ``s`` <-> ``fx, fy``, ``t_z`` <->
+        ``eta``); parameters the source does not have are inactive (held at 0).
         """
         if projection not in PROJECTIONS:
             raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
         if self.motion == "projective" and projection != "p2":
             raise ValueError("projective motion (eq. 7) uses projection 'p2'")
+        if "opencv" in (projection, self.projection):
+            return self._to_or_from_opencv(params, projection, camera_model)
         g, a, sl = params.globals_, self.global_active, self._gsl
         new_sl = block_slices(GLOBAL_BLOCKS[projection])
         new_g = np.zeros(sum(b.size for b in GLOBAL_BLOCKS[projection]))
@@ -596,6 +702,50 @@ class TurntableModel(LeastSquaresProblem):
                                frame_active=self.frame_active.copy(), global_active=new_a)
         return model, Params(params.points.copy(), params.frames.copy(), new_g)
 
+    def _to_or_from_opencv(self, params: Params, projection: str, camera_model: str | None):
+        """:meth:`to_projection` where either side is ``"opencv"`` (through P1 for P2)."""
+        if self.projection == "p2":
+            return self.to_projection(params, "p1")[0]._to_or_from_opencv(
+                self.to_projection(params, "p1")[1], projection, camera_model)
+        if projection == "p2":
+            model, p = self._to_or_from_opencv(params, "p1", None)
+            return model.to_projection(p, "p2")
+        g, a, sl = params.globals_, self.global_active, self._gsl
+        full = self.full_intrinsics(params)
+        # which of OpenCV's 12 coefficients the source estimates
+        if self.projection == "opencv":
+            full_active = self._S @ a[self._intrinsics] > 0
+        else:
+            full_active = np.zeros(len(cameras.FULL), bool)
+            full_active[:2] = a[sl["f"]][0]
+            full_active[2:4] = a[sl["pp"]]
+            full_active[4:6] = a[sl["k"]]
+        target = "RADIAL" if projection == "p1" else cameras.check_model(
+            "OPENCV" if camera_model is None else camera_model)
+        values = cameras.params_from_full(target, full)
+        active = cameras.selection(target).T @ full_active > 0
+        blocks = global_blocks("opencv", target)
+        new_sl = block_slices(blocks)
+        new_g = np.zeros(sum(b.size for b in blocks))
+        new_a = np.zeros(new_g.shape, bool)
+        for name in ("q_cam_table", "c", "t"):
+            new_g[new_sl[name]], new_a[new_sl[name]] = g[sl[name]], a[sl[name]]
+        new_g[new_sl["t"].stop:], new_a[new_sl["t"].stop:] = values, active
+        if projection == "p1":  # (f, cx, cy, k1, k2) -> the blocks f, pp, k
+            p1_sl = block_slices(GLOBAL_BLOCKS["p1"])
+            g1 = np.zeros(sum(b.size for b in GLOBAL_BLOCKS["p1"]))
+            a1 = np.zeros(g1.shape, bool)
+            g1[:10], a1[:10] = new_g[:10], new_a[:10]
+            for name, idx in (("f", [10]), ("pp", [11, 12]), ("k", [13, 14])):
+                g1[p1_sl[name]], a1[p1_sl[name]] = new_g[idx], new_a[idx]
+            new_g, new_a, target = g1, a1, None
+        model = TurntableModel(self.ipoint, self.iframe, self.uv, n_points=self.n_points,
+                               n_frames=self.n_frames, motion=self.motion, projection=projection,
+                               camera_model=target, sqrt_info=self.sqrt_info,
+                               point_active=self.point_active.copy(),
+                               frame_active=self.frame_active.copy(), global_active=new_a)
+        return model, Params(params.points.copy(), params.frames.copy(), new_g)
+
 
 # -- gauge -------------------------------------------------------------------------------------------
 
@@ -621,8 +771,11 @@ def recommended_masks(model: TurntableModel, scenario: str, params: Params | Non
         (rigid, projective) motion absorbs the camera pose and keeps the intrinsics known, so there
         ``sfm`` equals ``sfm_known_camera``.
     params : Params, needed for free-motion SfM, where the fixed components are chosen from the
-        current values. For turntable calibration, if given and the known points are a flat target
-        on the table (equal ``z``), the principal point is kept known: such views cannot fix it.
+        current values. For turntable calibration with P1 or P2, if given and the known points
+        are a flat target on the table (equal ``z``), the principal point is kept known: such views
+        cannot fix it. With ``"opencv"`` calibration activates every parameter of the camera model
+        (what a sequence cannot fix is found from the covariance by the caller:
+        :func:`calib.calibrate.unobservable`); its SfM the focal lengths, as ``f`` of P1.
 
     Returns
     -------
@@ -634,17 +787,21 @@ def recommended_masks(model: TurntableModel, scenario: str, params: Params | Non
     points = np.full((m.n_points, 3), scenario != "calibration")
     frames = np.ones((m.n_frames, m.frame_dim), bool)
     glob = np.zeros(m.global_dim, bool)
-    intrinsics = ("f",) if m.projection == "p1" else ("s", "eta")
-    translation = "t" if m.projection == "p1" else "t_xy"
+    if m.projection == "opencv":
+        intrinsics = m.camera_param_names
+    else:
+        intrinsics = ("f",) if m.projection == "p1" else ("s", "eta")
+    translation = "t_xy" if m.projection == "p2" else "t"
+    pp = ("pp",) if m.projection != "opencv" else ()
 
     if m.motion == "turntable":
         if scenario != "calibration" and m.n_frames < 2:
             raise ValueError("structure from motion needs at least 2 frames")
         frames[0] = False  # theta offset <-> rotation of the object about the axis
         if scenario == "calibration":
-            for name in ("q_cam_table", "c", translation, *intrinsics, "pp"):
+            for name in ("q_cam_table", "c", translation, *intrinsics, *pp):
                 glob[sl[name]] = True
-            if params is not None and _flat_on_table(params.points):
+            if pp and params is not None and _flat_on_table(params.points):
                 # a flat target lying on the table is seen in one plane in every frame: all views
                 # carry a single homography's constraints, which cannot fix f and pp together
                 glob[sl["pp"]] = False
@@ -655,14 +812,15 @@ def recommended_masks(model: TurntableModel, scenario: str, params: Params | Non
         elif scenario == "sfm":
             # pp stays known: with it free, turntable motion leaves a 1-dof family (pp_y, f, tilt)
             for name in ("q_cam_table", translation, *intrinsics):
-                glob[sl[name]] = True
+                if name not in ("cx", "cy") and not name.startswith(("k", "p")):
+                    glob[sl[name]] = True  # opencv: the focal lengths only, like f of P1
             points[0] = False  # scale, shift along the axis, turn about the axis
         return points, frames, glob
 
     if m.motion == "rigid":
         if scenario == "calibration":
             # q_cam_table, c and t are absorbed by the free frame poses
-            for name in (*intrinsics, "pp"):
+            for name in (*intrinsics, *pp):
                 glob[sl[name]] = True
             if m.projection == "p2":
                 # a common shift of every t_j along the optical axis trades with (s, eta): fix the

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from reconstruct.geometry import cameras
 from reconstruct.geometry.model import TurntableModel
 from reconstruct.geometry.problem import Params, block_slices
 from reconstruct.geometry.rotations import tilt_deg_gradient
@@ -59,7 +60,8 @@ def norm_terms(component_terms: list, vector: np.ndarray) -> dict:
 def derived_sigmas(model: TurntableModel, params: Params, result: Result, scale: float | None = None) -> dict:
     """Standard deviation of every reported quantity from the covariance (delta method), scaled by
     the estimated noise: ``f_px, s, eta, cx, cy, dist (5), tilt_deg, distance, t (3), c (3),
-    angles_deg`` (turntable, per model frame; 0 for the gauge frame). Inactive quantities get 0.
+    angles_deg``; with OpenCV's projection also ``fx``, ``fy`` and ``params`` (the camera model's,
+    in COLMAP's order), ``dist`` as long as :meth:`TurntableModel.dist_coeffs` (``f_px`` is ``fx``) (turntable, per model frame; 0 for the gauge frame). Inactive quantities get 0.
     Empty without a covariance.
 
     Parameters
@@ -75,7 +77,23 @@ def derived_sigmas(model: TurntableModel, params: Params, result: Result, scale:
     sl = block_slices(model.global_blocks)
     out = {}
     one = lambda block, comp=0, item=0, group="global": (group, block, item, comp)
-    if model.projection == "p1":
+    if model.projection == "opencv":
+        # one size-1 block per camera-model parameter; each general coefficient is the parameter
+        # that feeds it (f feeds fx and fy, k feeds k1), so its gradient is that parameter's
+        names = model.camera_param_names
+        S = cameras.selection(model.camera_model, model.square_pixels)
+        full = {c: G.sigma({one(names[j]): 1.0 for j in np.flatnonzero(S[i])})
+                for i, c in enumerate(cameras.FULL)}
+        out["params"] = [full[{"f": "fx", "k": "k1"}.get(n, n)]
+                         for n in cameras.CAMERA_MODELS[model.camera_model]]
+        f, tz = model.f_px(params), g[sl["t"]][2]
+        fx_name = "f" if "f" in names else "fx"
+        out.update(f_px=full["fx"], fx=full["fx"], fy=full["fy"],
+                   s=G.sigma({one(fx_name): 1.0 / tz, one("t", 2): -f / tz ** 2}),
+                   eta=G.sigma({one("t", 2): -1.0 / tz ** 2}), cx=full["cx"], cy=full["cy"],
+                   dist=[full[c] for c in cameras.OPENCV_DIST[:len(model.dist_coeffs(params))]])
+        t_terms = [{one("t", a): 1.0} for a in range(3)]
+    elif model.projection == "p1":
         f, t_vec = g[sl["f"]][0], g[sl["t"]]
         out["f_px"] = G.sigma({one("f"): 1.0})
         tz = t_vec[2]
@@ -88,9 +106,10 @@ def derived_sigmas(model: TurntableModel, params: Params, result: Result, scale:
         out["s"] = G.sigma({one("s"): 1.0})
         out["eta"] = G.sigma({one("eta"): 1.0})
         t_terms = [{one("t_xy", 0): 1.0}, {one("t_xy", 1): 1.0}, {one("eta"): -1.0 / eta ** 2}]
-    out["cx"] = G.sigma({one("pp", 0): 1.0})
-    out["cy"] = G.sigma({one("pp", 1): 1.0})
-    out["dist"] = [G.sigma({one("k", 0): 1.0}), G.sigma({one("k", 1): 1.0}), 0.0, 0.0, 0.0]
+    if model.projection != "opencv":
+        out["cx"] = G.sigma({one("pp", 0): 1.0})
+        out["cy"] = G.sigma({one("pp", 1): 1.0})
+        out["dist"] = [G.sigma({one("k", 0): 1.0}), G.sigma({one("k", 1): 1.0}), 0.0, 0.0, 0.0]
     out["c"] = [G.sigma({one("c", a): 1.0}) for a in range(3)]
     if model.motion == "turntable":
         t_cam = model.t_cam_table(params)

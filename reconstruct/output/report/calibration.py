@@ -96,6 +96,15 @@ def write_calibration_report(out_dir, calib: dict, observations, truth: dict | N
 
     obs_rms = rms_px(obs.residual_px[obs.used])
     notes = [n for n in [rms_mismatch_note(calib["rms_px"], obs_rms)] if n]
+    notes += [f"Warning: {w}." for w in calib.get("warnings") or []]
+    if calib.get("unobservable"):
+        notes.append(f"Not determined by these images, held: {', '.join(calib['unobservable'])} "
+                     "(fy: tied to fx).")
+    cv = calib.get("cross_validation") or {}
+    if cv.get("status") == "ok" and cv.get("rms_z") is not None:
+        notes.append(f"Cross-validation (alternate frames calibrated apart): the halves' camera "
+                     f"parameters differ by {cv['rms_z']:.2g} of their predicted σ (RMS over "
+                     f"{len(cv['params'])}; χ² p = {cv['p_value']:.2g}, worst {cv['worst']}).")
     if frame is None:
         notes.append("No frame image was given, so there is no detection overlay.")
     report = {"generator": GENERATOR, "kind": "calibration", "title": "Turntable camera calibration",

@@ -9,7 +9,7 @@ import numpy as np
 
 #: (key, unit) of the rows shown first, in this order, when the result has them.
 CALIBRATION_ROWS = (
-    ("projection", ""), ("motion", ""), ("f_px", "px"), ("s", "px"), ("eta", "1/unit"),
+    ("projection", ""), ("model", ""), ("motion", ""), ("f_px", "px"), ("fx", "px"), ("fy", "px"), ("s", "px"), ("eta", "1/unit"),
     ("cx", "px"), ("cy", "px"), ("dist", ""), ("image_size", "px"), ("tilt_deg", "deg"),
     ("distance", "unit"), ("R_cam_table", ""), ("t", "unit"), ("c", "unit"), ("rms_px", "px"),
     ("frames_used", ""), ("iterations", ""),
