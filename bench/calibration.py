@@ -7,6 +7,7 @@
     .venv/bin/python bench/calibration.py centres      # per-dot systematic centre error on rendered frames
     .venv/bin/python bench/calibration.py models       # camera models: BoofCV chessboard and dots vs OpenCV,
                                                        # cross-validation, a flat grid on a turntable
+    .venv/bin/python bench/calibration.py speed        # dot pipeline vs cv2.findCirclesGrid per frame, CPU time
 
 Each prints Markdown tables on stdout (and a JSON line per measurement on stderr with ``--json``).
 Rigs: the paper's ``szeliski93-calib`` preset (7x7 grid, 19 mm pitch, 48 frames over 90 degrees,
@@ -26,6 +27,8 @@ import cv2
 import numpy as np
 
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate, observe_images
+from calib.detect import detect_dots
+from calib.grid import label_grid
 from calib.io import list_images, read_images
 from calib.target import DotGrid
 from reconstruct.geometry.rotations import quat_from_matrix, rz, tilt_deg_of_quat
@@ -567,11 +570,72 @@ def flat_turntable() -> None:
          opencv=[Kc[0, 0], Kc[1, 1], Kc[0, 2], Kc[1, 2]], unobservable=js["unobservable"])
 
 
+def _timed(fn, *args, **kwargs):
+    t0 = time.process_time()
+    out = fn(*args, **kwargs)
+    return out, time.process_time() - t0
+
+
+def _ours_whole_image(images, target, reference_uv=None):
+    """(n_images, n_dots, 2) our labelled centres, each image searched whole (no tracking), and
+    the CPU seconds of detection + labelling per image; ``reference_uv`` (the truth) only chooses
+    among the grid's symmetric labellings, as for OpenCV's."""
+    uv, seconds = np.full((len(images), target.n_dots, 2), np.nan), []
+    for j, im in enumerate(images):
+        t0 = time.process_time()
+        dots = detect_dots(im, (2.0, 40.0))
+        labels = label_grid(dots.centres_uv, target, areas_px=dots.areas_px,
+                            reference_uv=None if reference_uv is None else reference_uv[j])
+        seconds.append(time.process_time() - t0)
+        if labels.found:
+            uv[j] = labels.uv
+    return uv, np.array(seconds)
+
+
+def speed(frames: int = 8) -> None:
+    """Per-frame CPU time of our dot pipeline against cv2.findCirclesGrid on the same frames, and
+    both centre errors (rendered frames: against the simulator's ellipse centres, which both
+    detectors measure; the eccentricity correction is the solve's, under a millisecond a frame)."""
+    rows = []
+    sets = []
+    for name, rig in RIGS.items():
+        sim, _ = render(rig, frames=frames, seed=1000, step_deg=90.0 / frames)
+        sets.append((name, sim.images, TARGET, truth_uv(sim.truth, "centroids_px")))
+    if BOOFCV.is_dir():
+        sets.append(("BoofCV photos", read_images(list_images(BOOFCV)), DotGrid(8, 10, 25.0, 15.0), None))
+    for name, images, target, truth in sets:
+        gray = [im if im.ndim == 2 else cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images]
+        uv, t_ours = _ours_whole_image(gray, target, truth)
+        obs, t_track = _timed(observe_images, images, target,
+                              motion="turntable" if truth is not None else "free")
+        cv_rows = []
+        for tuned in (False, True):
+            uv_cv, t_cv = _timed(opencv_detect, gray, target, tuned, uv if truth is None else truth)
+            cv_rows.append((tuned, uv_cv, t_cv / len(images)))
+        t_cv_default = cv_rows[0][2]
+        for label, uv_m, found, t in (
+                ("ours, whole image", uv, np.isfinite(uv[:, 0, 0]).sum(), float(np.mean(t_ours))),
+                ("ours, tracked (observe_images)", obs.uv, len(obs.frames_found()), t_track / len(images)),
+                *((("OpenCV tuned blobs" if tuned else "OpenCV default"), u, np.isfinite(u[:, 0, 0]).sum(), t)
+                  for tuned, u, t in cv_rows)):
+            err = centre_error_px(uv_m, truth) if truth is not None else (np.nan, np.nan)
+            agree = np.nan
+            if truth is None and not label.startswith("ours"):
+                both = np.isfinite(uv_m[..., 0]) & np.isfinite(uv[..., 0])
+                agree = float(np.median(np.linalg.norm(uv_m[both] - uv[both], axis=1))) if both.any() else np.nan
+            rows.append([name, label, f"{found}/{len(images)}", fmt(err[0], 3), fmt(agree, 3),
+                         f"{t:.3f}", f"{t / t_cv_default:.1f}"])
+            emit("speed", set=name, method=label, found=int(found), centre_rms_px=err[0], seconds_per_frame=t)
+    print("### Dot pipeline against cv2.findCirclesGrid, CPU seconds per frame (time.process_time)\n")
+    print(table(["frames", "method", "found", "centre err RMS px", "median to ours px", "CPU s / frame",
+                 "ratio to OpenCV default"], rows))
+
+
 def main(argv=None) -> int:
     global EMIT_JSON
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("section", choices=("accuracy", "convergence", "efficiency", "boofcv", "centres",
-                                        "models", "all"))
+                                        "models", "speed", "all"))
     ap.add_argument("--draws", type=int, default=100, help="track draws per rig (efficiency)")
     ap.add_argument("--image-draws", type=int, default=50, help="rendered draws per rig (efficiency)")
     ap.add_argument("--image-frames", type=int, default=8, help="frames per rendered draw (efficiency)")

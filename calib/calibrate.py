@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2 as chi2_dist
 
 from calib.detect import perspective_bias_px
+from calib.finders import find_in_images
 from calib.grid import REJECTED, GridLabels, fit_homography, local_spacing_px, off_homography, track_images
 from calib.target import DotGrid
 from reconstruct.geometry import cameras
@@ -276,6 +277,9 @@ def observe_images(images, target: DotGrid, *, radius_range_px=(2.0, 40.0), imag
                              f"{size[1]}x{size[0]}: all images must have one size")
     if motion not in (None, *MOTIONS):
         raise ValueError(f"motion must be None or one of {tuple(MOTIONS)}, got {motion!r}")
+    if target.kind != "dots":  # chessboard, ChArUco, circle grids: OpenCV's finders (calib.finders)
+        uv, status = find_in_images(images, target, progress=progress)
+        return GridObservations(target, (size[1], size[0]), uv, status, image_paths)
 
     all_labels, all_dots = track_images(images, target, radius_range_px=radius_range_px,
                                         plausible=lambda labels: plausible(labels, target),
@@ -808,7 +812,7 @@ class CalibrationResult:
         out = {"status": self.status, "message": self.message, "usable": self.usable,
                "projection": "opencv" if self.options.camera_model else self.options.projection,
                "motion": self.options.motion,
-               "image_size": [W, H], "grid": {"rows": obs.target.rows, "cols": obs.target.cols,
+               "image_size": [W, H], "target": obs.target.kind, "grid": {"rows": obs.target.rows, "cols": obs.target.cols,
                                                "pitch_mm": obs.target.pitch_mm,
                                                "dot_diameter_mm": obs.target.dot_diameter_mm},
                "frames_used": int(len(self.frames_used)),
@@ -944,7 +948,8 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
                                  uv_measured=uv_measured, initial=values)
     bias = np.zeros_like(uv_measured)
     passes, bias_passes = [], []
-    n_passes = options.max_bias_passes if options.correct_bias else 1
+    correct_bias = options.correct_bias and obs.target.dot_radius_mm is not None  # corners: none
+    n_passes = options.max_bias_passes if correct_bias else 1
     for k in range(n_passes):
         model = with_observations(model, uv_measured - bias)
         result = solve_pass(model, params, options, final=False)
@@ -952,7 +957,7 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
         if not result.usable:
             break
         params = result.params
-        if not options.correct_bias:
+        if not correct_bias:
             break
         new_bias = eccentricity_bias_px(model, params, obs.target)
         change = float(np.max(np.abs(new_bias - bias)))

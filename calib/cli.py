@@ -14,7 +14,8 @@ from pathlib import Path
 
 from calib.calibrate import DISTORTIONS, MOTIONS, PROJECTIONS, CalibrationOptions, calibrate, observe_images
 from calib.io import commit, discard, list_images, read_images, stage_json, stage_opencv_yaml
-from calib.target import DotGrid, parse_grid, parse_length_mm
+from calib.printable import write_target
+from calib.target import TARGET_KINDS, make_target, parse_dictionary, parse_grid, parse_length_mm
 from reconstruct.geometry.cameras import CAMERA_MODELS
 from reconstruct.engine.loss import LOSSES
 from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
@@ -31,9 +32,11 @@ outputs:
                       image_height, avg_reprojection_error
   --report DIR        HTML report (reconstruct.output.report)
 
-example:
+examples:
+  calibrate-camera --make-target grid.svg --grid 7x7 --pitch 19mm
   turntable-sim grid --out seq --image-noise 0.5
   calibrate-camera seq --grid 7x7 --pitch 19mm --out calib.json --opencv-yaml camera.yaml
+  calibrate-camera photos --target chessboard --grid 4x6 --pitch 30mm --motion free --out calib.json
 
 exit status: 0 calibrated, 2 bad input (options, images, grid found in too few frames),
 3 calibration not usable, 1 an output could not be written (or an internal error).
@@ -50,6 +53,13 @@ def _grid(text):
 def _length(text):
     try:
         return parse_length_mm(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e))
+
+
+def _dictionary(text):
+    try:
+        return parse_dictionary(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e))
 
@@ -82,7 +92,7 @@ def _count(text):
 
 
 #: options whose value carries a unit, so that a negative one ("-1mm") is no number to argparse
-LENGTH_OPTIONS = ("--pitch", "--dot-diameter")
+LENGTH_OPTIONS = ("--pitch", "--dot-diameter", "--marker-size")
 
 
 def attach_negative_lengths(argv) -> list:
@@ -106,13 +116,30 @@ def build_parser() -> argparse.ArgumentParser:
         "initialisation, Levenberg-Marquardt with the grid known, 3-sigma rejection, eccentricity-"
         "bias correction and a standard deviation for every estimate."),
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("images_dir", metavar="IMAGES_DIR", help="folder of images, in natural name order")
-    ap.add_argument("--grid", type=_grid, required=True, metavar="ROWSxCOLS", help="dots, e.g. 7x7")
+    ap.add_argument("images_dir", metavar="IMAGES_DIR", nargs="?",
+                    help="folder of images, in natural name order (not with --make-target)")
+    ap.add_argument("--target", choices=TARGET_KINDS, default="dots",
+                    help="dots: the paper's dot grid (default, our detector); circles, "
+                         "asymmetric-circles: OpenCV's findCirclesGrid; chessboard: "
+                         "findChessboardCornersSB; charuco: OpenCV's CharucoDetector (needs "
+                         "--dictionary)")
+    ap.add_argument("--grid", type=_grid, required=True, metavar="ROWSxCOLS",
+                    help="dots or circles, e.g. 7x7; a chessboard's inner corners (4x6 for 5x7 "
+                         "squares); a ChArUco board's squares")
     ap.add_argument("--pitch", type=_length, required=True, metavar="LENGTH",
-                    help="dot centre spacing with unit, e.g. 19mm")
+                    help="dot centre spacing or square side with unit, e.g. 19mm (asymmetric "
+                         "circles: the row spacing, half the spacing in a row, as OpenCV)")
     ap.add_argument("--dot-diameter", type=_length, metavar="LENGTH",
                     help="dot diameter with unit (default half the pitch); used by the bias correction")
-    ap.add_argument("--out", required=True, metavar="FILE", help="calib.json to write")
+    ap.add_argument("--dictionary", type=_dictionary, metavar="NAME",
+                    help="ArUco dictionary of a ChArUco board, e.g. 5X5_100 (OpenCV's DICT_ names)")
+    ap.add_argument("--marker-size", type=_length, metavar="LENGTH",
+                    help="ArUco marker side of a ChArUco board with unit (default 3/4 of the pitch)")
+    ap.add_argument("--out", metavar="FILE", help="calib.json to write (needed with IMAGES_DIR)")
+    ap.add_argument("--make-target", metavar="FILE",
+                    help="write the target (--target, --grid, --pitch, ...) at true scale to FILE.svg "
+                         "(or .pdf, with reportlab), with a ruler and the sizes to check after "
+                         "printing, and stop")
     ap.add_argument("--projection", choices=tuple(PROJECTIONS),
                     help="scaled: P2 (s, eta; default), pinhole: P1 (f, t_z)")
     ap.add_argument("--model", type=str.upper, choices=tuple(CAMERA_MODELS), metavar="MODEL",
@@ -185,7 +212,24 @@ def _check_outputs(args, inputs) -> None:
         refuse_inside(option, value, args.images_dir, "images folder")
 
 
+def make_target_file(args) -> int:
+    """``--make-target``: the target's printable page, nothing else."""
+    if args.images_dir is not None or args.out is not None:
+        raise ValueError("--make-target takes no IMAGES_DIR and no --out: it only writes the target")
+    target = make_target(args.target, args.grid, args.pitch, dot_diameter_mm=args.dot_diameter,
+                         marker_mm=args.marker_size, dictionary=args.dictionary)
+    paper = write_target(args.make_target, target)
+    if not args.quiet:
+        print(f"{PROG}: wrote {args.make_target} ({paper}, print at 100 %; the page says what to "
+              "measure)", file=sys.stderr)
+    return EXIT_OK
+
+
 def run(args) -> int:
+    if args.make_target is not None:
+        return make_target_file(args)
+    if args.images_dir is None or args.out is None:
+        raise ValueError("IMAGES_DIR and --out FILE are needed (or --make-target FILE to print a target)")
     if args.model and args.projection:
         raise ValueError("--model is OpenCV's pinhole projection: leave out --projection "
                          "(scaled and pinhole are the paper's P2 and P1)")
@@ -199,8 +243,8 @@ def run(args) -> int:
     lo, hi = args.dot_radius_px
     if lo > hi:
         raise ValueError(f"--dot-radius-px LO HI: the smallest radius comes first, got {lo:g} {hi:g}")
-    rows, cols = args.grid
-    target = DotGrid(rows, cols, args.pitch, args.dot_diameter or 0.5 * args.pitch)
+    target = make_target(args.target, args.grid, args.pitch, dot_diameter_mm=args.dot_diameter,
+                         marker_mm=args.marker_size, dictionary=args.dictionary)
     paths = list_images(args.images_dir)
     _check_outputs(args, paths + ([args.truth] if args.truth else []))
     truth = None

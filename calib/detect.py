@@ -49,6 +49,7 @@ _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 # blur 0.55), a ring or crescent of width w and radius R gives about w / R
 _ELLIPSE_FILL_RANGE = (0.5, 1.3)
 _TAIL_REACH_PX = 2.5  # another dark region's blur tail is subtracted this far from it (pixels)
+_FAR_PX = _TAIL_REACH_PX + 2.5  # a region this far (Euclidean) from a dot's support: no tail on it
 _TAIL_ZERO_PX = 1.0  # nearer than this to another dark region, a pixel is counted as not this dot's
 # largest RMS coverage residual of an accepted edge fit: on the paper rig straight edges and corners
 # fit to 0.003-0.011 (noise 0.003), a corner fitted as one edge leaves 0.027-0.17
@@ -166,12 +167,12 @@ def _candidates(gray: np.ndarray, radii: np.ndarray, min_score: float,
     raw = gray.astype(np.float32)
     found = []
     for a in radii:
-        t = conical_template(a).astype(np.float32)
-        resp = cv2.filter2D(eq, cv2.CV_32F, t, borderType=cv2.BORDER_REPLICATE)
+        t = conical_template(a)
+        resp = cv2.filter2D(eq, cv2.CV_32F, t.astype(np.float32), borderType=cv2.BORDER_REPLICATE)
         size = 2 * int(np.ceil(a)) + 1
         local_max = cv2.dilate(resp, np.ones((size, size), np.uint8))
         v, u = np.nonzero((resp >= local_max) & (resp > min_score))
-        contrast = cv2.filter2D(raw, cv2.CV_32F, t, borderType=cv2.BORDER_REPLICATE)[v, u]
+        contrast = _correlate_at(gray, t, u, v)  # at the peaks only: there are tens to hundreds
         bright = cv2.dilate(raw, np.ones((2 * size + 1, 2 * size + 1), np.uint8))[v, u]
         keep = contrast >= 0.5 * min_contrast * bright
         found.append(np.c_[u[keep], v[keep], np.full(keep.sum(), a), resp[v[keep], u[keep]]])
@@ -179,12 +180,24 @@ def _candidates(gray: np.ndarray, radii: np.ndarray, min_score: float,
     return cand[np.argsort(-cand[:, 3], kind="stable")]
 
 
+def _correlate_at(image: np.ndarray, kernel: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``(K,)`` correlation of ``image`` with an odd square ``kernel`` (centred) at pixels ``(u, v)``,
+    the image continued by replication: ``cv2.filter2D`` at those pixels only."""
+    k = kernel.shape[0] // 2
+    padded = cv2.copyMakeBorder(image, k, k, k, k, cv2.BORDER_REPLICATE)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, kernel.shape)
+    return np.einsum("kij,ij->k", windows[v, u], kernel)
+
+
 def _fit_background_plane(x, y, values):
     """Least-squares plane ``c0 + c1 x + c2 y`` with one re-fit without 3-sigma (MAD) outliers."""
     A = np.c_[np.ones_like(x), x, y]
     keep = np.ones(len(values), bool)
     for _ in range(2):
-        coef, *_ = np.linalg.lstsq(A[keep], values[keep], rcond=None)
+        # normal equations: 3 unknowns, coordinates about the peak (well conditioned), and 20x
+        # cheaper than lstsq's SVD of the (n, 3) matrix
+        Ak = A[keep]
+        coef = np.linalg.solve(Ak.T @ Ak, Ak.T @ values[keep])
         res = values - A @ coef
         mad = 1.4826 * np.median(np.abs(res[keep])) + 1e-9
         keep = np.abs(res) <= 3.0 * mad
@@ -349,6 +362,14 @@ def _tail_subtracted_centre(coverage, uu, vv, labels, own_label, support, reach_
     (u, v) centroid in pixels, or (NaN, NaN).
     """
     c = np.where(support, coverage, 0.0)
+    # a region whose pixels are all farther than _FAR_PX from the support puts no blurred mass on
+    # it (the smooth distance's kernel reaches 4 px), so its smooth distance there is > reach_px:
+    # when no other region is that near, there is no tail to subtract (the common, costly case)
+    to_support = cv2.distanceTransform((~support).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    near = labels[(to_support <= _FAR_PX) & (labels > 0)]
+    if not np.any(near != own_label):
+        m = c.sum()
+        return float((c * uu).sum() / m), float((c * vv).sum() / m)
     all_ids = [k for k in np.unique(labels) if k != 0]
     dist = {k: _smooth_distance_px(labels == k) for k in all_ids}
     ids = [k for k in all_ids if k != own_label and dist[k][support].min() <= reach_px]
