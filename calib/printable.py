@@ -26,7 +26,7 @@ from xml.sax.saxutils import escape
 import cv2
 import numpy as np
 
-from reconstruct.files import temp_beside
+from reconstruct.output.files import temp_beside
 
 #: page sizes tried in order, millimetres (width, height)
 PAPERS = (("A4", (210.0, 297.0)), ("A4 landscape", (297.0, 210.0)), ("A3", (297.0, 420.0)),
