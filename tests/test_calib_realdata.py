@@ -43,3 +43,16 @@ def test_boofcv_hand_held_calibration(observations):
     assert abs(js["cx"] - 317.0) < 20 and abs(js["cy"] - 240.0) < 20
     assert js["rms_px"] < 1.0  # real detections on 640x480 JPEGs: about 0.5 px
     assert np.isfinite(js["sigma"]["f_px"]) and 0 < js["sigma"]["f_px"] < 10
+
+
+def test_boofcv_dots_name_what_the_square_pixel_model_lacks(observations):
+    # the model used so far leaves a pattern in the residuals (the 3-sigma pass rejected it as
+    # outliers): measured on these 3 views fx != fy and tangential terms explain 11 and 12 % of
+    # the residual sum of squares (the test's threshold is 5 %); OpenCV's model leaves none
+    res = calibrate(observations, CalibrationOptions(motion="free", estimate_pp=True, distortion="k1k2"))
+    assert {e["term"] for e in res.model_error if e["significant"]} == {"fx != fy", "tangential distortion"}
+    assert any("fx != fy" in w for w in res.warnings)
+    res = calibrate(observations, CalibrationOptions(motion="free", camera_model="OPENCV"))
+    assert res.usable and not [e for e in res.model_error if e["significant"]]
+    js = res.to_json()
+    assert js["fx"] - js["fy"] == pytest.approx(2.7, abs=2.0)  # measured 2.7 px here, 2.5 on all six

@@ -27,6 +27,7 @@ import numpy as np
 import trimesh
 
 from reconstruct.output.files import temp_beside
+from reconstruct.geometry import cameras
 from reconstruct.geometry.rotations import quat_from_matrix
 
 #: COLMAP / nerfstudio pixel origin minus ours (corner vs centre of the top-left pixel).
@@ -47,12 +48,18 @@ def default_image_names(frame_ids) -> list[str]:
 
 # -- content builders (pure: result -> text / bytes) ----------------------------------------------------
 
-def _camera_line(K, k, image_size) -> str:
+def _camera_line(model, params, image_size) -> str:
+    """cameras.txt's line: the model's COLMAP camera (OpenCV's projection: its own model; P1/P2:
+    RADIAL with distortion, else SIMPLE_PINHOLE), ``cx, cy`` moved to the corner origin."""
     w, h = image_size
-    f, cx, cy = K[0, 0], K[0, 2] + PIXEL_SHIFT, K[1, 2] + PIXEL_SHIFT
-    if np.any(np.asarray(k) != 0):
-        return f"1 RADIAL {w} {h} {_num(f)} {_num(cx)} {_num(cy)} {_num(k[0])} {_num(k[1])}"
-    return f"1 SIMPLE_PINHOLE {w} {h} {_num(f)} {_num(cx)} {_num(cy)}"
+    full = model.full_intrinsics(params)
+    full[2:4] += PIXEL_SHIFT
+    if model.projection == "opencv":
+        name = model.camera_model
+    else:
+        name = "RADIAL" if np.any(full[4:6] != 0) else "SIMPLE_PINHOLE"
+    values = cameras.params_from_full(name, full)
+    return f"1 {name} {w} {h} " + " ".join(_num(v) for v in values)
 
 
 def colmap_text(result, image_names=None, colors=None) -> dict[str, str]:
@@ -81,7 +88,6 @@ def colmap_text(result, image_names=None, colors=None) -> dict[str, str]:
     if colors.shape != (n_points, 3):
         raise ValueError(f"colors must have shape ({n_points}, 3), got {colors.shape}")
     R, t = result.cam_from_object()
-    K = model.K(params)
     uv = model.uv + PIXEL_SHIFT
     err = np.linalg.norm(result.residuals_px(), axis=1)
     used = ~result.rejected
@@ -90,7 +96,7 @@ def colmap_text(result, image_names=None, colors=None) -> dict[str, str]:
 
     cameras = ("# Camera list with one line of data per camera:\n"
                "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n# Number of cameras: 1\n"
-               + _camera_line(K, model.value(params, "k"), result.camera.image_size) + "\n")
+               + _camera_line(model, params, result.camera.image_size) + "\n")
 
     order = np.lexsort((np.arange(model.n_observations), model.iframe))   # by frame, stable
     idx_in_image = np.empty(model.n_observations, np.int64)
@@ -145,13 +151,13 @@ def nerfstudio_transforms(result, image_names=None, ply_name: str | None = "poin
         raise ValueError("transforms.json needs the image size (give --image-size or a calibration)")
     names = default_image_names(result.frame_ids) if image_names is None else list(image_names)
     K = model.K(params)
-    k = model.value(params, "k")
+    full = dict(zip(cameras.FULL, model.full_intrinsics(params)))
     R, t = result.cam_from_object()
     c2w = camera_to_world_opengl(R, t)
     w, h = result.camera.image_size
     out = {"camera_model": "OPENCV", "fl_x": float(K[0, 0]), "fl_y": float(K[1, 1]),
            "cx": float(K[0, 2] + PIXEL_SHIFT), "cy": float(K[1, 2] + PIXEL_SHIFT), "w": int(w), "h": int(h),
-           "k1": float(k[0]), "k2": float(k[1]), "p1": 0.0, "p2": 0.0,
+           **{name: float(full[name]) for name in ("k1", "k2", "k3", "p1", "p2")},
            "frames": [{"file_path": name, "transform_matrix": m.tolist(), "frame_id": int(fid)}
                       for name, m, fid in zip(names, c2w, result.frame_ids)]}
     if ply_name:

@@ -12,6 +12,7 @@ it took); 1 an output could not be written (or an internal error). Errors are on
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import sys
@@ -62,7 +63,10 @@ line segments (--segments segments.csv, header frame,segment,u1,v1,u2,v2):
 
 camera:
   --calibration calib.json   the camera is known (calibrate-camera's output); --refine-camera
-                             also estimates its pose and focal length.
+                             also estimates its pose and focal length. fx != fy and OpenCV's
+                             distortion terms are kept (OpenCV's projection); skew is refused.
+  --calibration camera.yaml  OpenCV FileStorage intrinsics as they are; the pose is estimated from
+                             the default guess below.
   no --calibration           the camera is estimated (pose and focal length; principal point at
                              the image centre) from a default guess: {GUESS_TILT_DEG:g} deg tilt (45 deg
                              above the table), {GUESS_FOV_DEG:g} deg field of view across the larger image
@@ -117,7 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--init", choices=METHODS, default="plane",
                     help="start of the solve (default plane; see below)")
     ap.add_argument("--out", required=True, metavar="DIR", help="output folder (created if absent)")
-    ap.add_argument("--calibration", metavar="FILE", help="calib.json of calibrate-camera")
+    ap.add_argument("--calibration", metavar="FILE",
+                    help="calib.json of calibrate-camera, or an OpenCV FileStorage .yaml/.yml/.xml "
+                         "(camera_matrix, distortion_coefficients; its pose is estimated)")
     ap.add_argument("--tracker", choices=TRACKERS, default="monotonicity",
                     help="feature tracker for image input (default monotonicity)")
     ap.add_argument("--mode", choices=MODES, default="turntable",
@@ -221,18 +227,34 @@ def track_images(images, tracker: str, progress: bool, source) -> Tracks:
     return tracking.tracks
 
 
+#: --calibration suffixes read as OpenCV FileStorage (camera_matrix, distortion_coefficients)
+OPENCV_SUFFIXES = (".yaml", ".yml", ".xml")
+
+
+def read_calibration(path) -> Camera:
+    """The camera of ``--calibration``: calib.json, or an OpenCV FileStorage file by its suffix."""
+    if Path(path).suffix.lower() in OPENCV_SUFFIXES:
+        if not Path(path).is_file():
+            raise ValueError(f"--calibration {path} is not a file")
+        return Camera.from_opencv_yaml(path)
+    return Camera.from_calib_json(read_json(path, "--calibration"))
+
+
 def choose_camera(args, image_size):
-    """``(Camera, refine)``: the calibration, or the documented default guess to be refined."""
+    """``(Camera, refine)``: the calibration (calib.json, or an OpenCV YAML whose pose is guessed
+    and refined), or the documented default guess to be refined."""
     if args.calibration:
-        camera = Camera.from_calib_json(read_json(args.calibration, "--calibration"))
+        camera = read_calibration(args.calibration)
+        if camera.source == "opencv-yaml":  # intrinsics only: the pose starts from the guess
+            guess = Camera.guess(camera.image_size, tilt_deg=args.guess_tilt, fov_deg=args.guess_fov)
+            camera = dataclasses.replace(camera, q_cam_table=guess.q_cam_table, t_cam_table=guess.t_cam_table)
         size = camera.image_size or args.image_size or image_size
         if camera.image_size is None and size is not None:
-            camera = Camera(camera.f_px, camera.pp, camera.q_cam_table, camera.t_cam_table, camera.k,
-                            size, camera.source)
+            camera = dataclasses.replace(camera, image_size=size)
         if image_size is not None and camera.image_size != tuple(image_size):
             raise ValueError(f"the images are {image_size[0]}x{image_size[1]} but the calibration is "
                              f"for {camera.image_size[0]}x{camera.image_size[1]}")
-        return camera, args.refine_camera
+        return camera, args.refine_camera or camera.source == "opencv-yaml"
     size = image_size or args.image_size
     if size is None:
         raise ValueError("without --calibration the camera is estimated from a guess that needs the "
@@ -300,6 +322,9 @@ def run_segments(args) -> int:
     segments = read_segments(args.segments)
     tracks = read_tracks(args.input) if args.input is not None else None
     camera = Camera.from_calib_json(read_json(args.calibration, "--calibration"))
+    if camera.intrinsics is not None:
+        raise ValueError(f"--segments takes a square-pixel camera with k1, k2 at most; the calibration "
+                         f"is {camera.camera_model} (fx != fy or more distortion)")
     truth, report_truth = None, None
     if args.truth:
         truth_json = read_json(args.truth, "--truth")
@@ -374,8 +399,12 @@ def run(args) -> int:
         report_truth = {k: v for k, v in truth.items() if k != "points"}
     options = SfmOptions(mode=args.mode, refine_camera=refine, sigma_px=args.sigma,
                          reject_sigma=None if args.no_reject else 3.0, loss=args.loss,
-                         progress=not args.quiet)
+                         progress=not args.quiet,
+                         refine_intrinsics=camera.source != "opencv-yaml")
     start = None
+    if args.init != "plane" and camera.intrinsics is not None:
+        raise ValueError(f"--init {args.init} starts a square-pixel camera; the calibration is "
+                         f"{camera.camera_model}: use --init plane")
     if args.init != "plane":
         # free motion with the camera refined is solved under P1 in reconstruct.scan.sfm
         projection = "p1" if args.mode == "free" and refine else options.projection

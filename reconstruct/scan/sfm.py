@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from reconstruct.geometry import cameras
 from reconstruct.geometry.align import align_affine, align_projective, align_similarity
 from reconstruct.engine import Result, SolveOptions, solve
 from reconstruct.engine.api import rejection_sigma, robust_sigma
@@ -95,7 +96,13 @@ class Camera:
     t_cam_table : (3,) the table origin in the camera frame, ``t_z > 0``.
     k : (2,) radial distortion ``k1, k2`` (OpenCV, normalized coordinates).
     image_size : (W, H) pixels, or None.
-    source : str, where the camera came from (``"calib.json"``, ``"guess"``, ``"truth"``).
+    source : str, where the camera came from (``"calib.json"``, ``"guess"``, ``"truth"``,
+        ``"opencv-yaml"``).
+    intrinsics : (12,) or None, OpenCV's coefficients ``fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5,
+        k6`` (:data:`reconstruct.geometry.cameras.FULL`) of a camera that P1/P2 cannot hold
+        (``fx != fy``, tangential or higher distortion): then the scan uses OpenCV's projection with
+        ``camera_model`` and ``f_px, pp, k`` repeat ``fx, (cx, cy), (k1, k2)``. None: P1/P2.
+    camera_model : str or None, the COLMAP model of ``intrinsics``.
     """
 
     f_px: float
@@ -105,6 +112,8 @@ class Camera:
     k: tuple = (0.0, 0.0)
     image_size: tuple | None = None
     source: str = "given"
+    intrinsics: tuple | None = None
+    camera_model: str | None = None
 
     def __post_init__(self):
         for name, size in (("pp", 2), ("q_cam_table", 4), ("t_cam_table", 3), ("k", 2)):
@@ -124,38 +133,99 @@ class Camera:
             if int(w) != w or int(h) != h or w < 1 or h < 1:
                 raise ValueError(f"camera image_size must be two positive integers, got {self.image_size!r}")
             object.__setattr__(self, "image_size", (int(w), int(h)))
+        if self.intrinsics is not None:
+            full = np.asarray(self.intrinsics, dtype=float)
+            if full.shape != (len(cameras.FULL),) or not np.all(np.isfinite(full)) or not np.all(full[:2] > 0):
+                raise ValueError(f"camera intrinsics must be OpenCV's {len(cameras.FULL)} coefficients "
+                                 f"{cameras.FULL} with fx, fy > 0, got {self.intrinsics!r}")
+            model = cameras.check_model(self.camera_model or cameras.smallest_model(full))
+            cameras.params_from_full(model, full)  # ValueError when the model cannot hold it
+            object.__setattr__(self, "intrinsics", tuple(float(x) for x in full))
+            object.__setattr__(self, "camera_model", model)
+
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` pinhole matrix (``fx, fy`` of ``intrinsics``, else ``f_px``)."""
+        if self.intrinsics is not None:
+            return cameras.K_matrix(self.intrinsics)
+        return np.array([[self.f_px, 0, self.pp[0]], [0, self.f_px, self.pp[1]], [0, 0, 1.0]])
+
+    def dist(self) -> np.ndarray:
+        """OpenCV's distortion vector (``(k1, k2, 0, 0)`` for P1/P2)."""
+        if self.intrinsics is not None:
+            return cameras.opencv_dist(self.intrinsics)
+        return np.array([self.k[0], self.k[1], 0.0, 0.0])
+
+    @classmethod
+    def from_intrinsics(cls, K, dist, pose: "Camera", source: str, camera_model: str | None = None,
+                        image_size=None) -> "Camera":
+        """The camera of an OpenCV ``K`` (no skew) and ``distCoeffs`` (0, 4, 5 or 8) with the table
+        pose of ``pose``: P1/P2 when they hold it (square pixels, ``k1, k2`` only), else OpenCV's
+        projection with ``camera_model`` (default the smallest model that holds it)."""
+        full = cameras.full_from_opencv(K, dist)
+        square = abs(full[0] - full[1]) <= 1e-9 * full[0] and not np.any(full[6:])
+        general = None if square and camera_model in (None, "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") \
+            else tuple(full)
+        return cls(float(full[0]), (full[2], full[3]), pose.q_cam_table, pose.t_cam_table,
+                   (full[4], full[5]), image_size, source, general,
+                   None if general is None else camera_model)
+
+    @classmethod
+    def from_opencv_yaml(cls, path) -> "Camera":
+        """The intrinsics of an OpenCV FileStorage file (``camera_matrix``, ``distortion_coefficients``,
+        optional ``image_width``, ``image_height``), as ``cv2.FileStorage`` and calibrate-camera's
+        ``--opencv-yaml`` write them; the table pose is not in it: :meth:`guess`'s, to be refined
+        (``SfmOptions.refine_camera`` with ``refine_intrinsics=False``). ValueError naming what is
+        missing or wrong."""
+        import cv2
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            if not fs.isOpened():
+                raise ValueError(f"{path} is not an OpenCV FileStorage file (YAML or XML)")
+            K = fs.getNode("camera_matrix").mat()
+            dist = fs.getNode("distortion_coefficients").mat()
+            w, h = fs.getNode("image_width").real(), fs.getNode("image_height").real()
+        finally:
+            fs.release()
+        if K is None:
+            raise ValueError(f"{path} has no camera_matrix (a 3x3 matrix)")
+        size = (int(w), int(h)) if w > 0 and h > 0 else None
+        if size is None:
+            raise ValueError(f"{path} has no image_width and image_height: the pose guess needs them")
+        return cls.from_intrinsics(K, np.zeros(0) if dist is None else dist, cls.guess(size),
+                                   "opencv-yaml", image_size=size)
 
     @classmethod
     def from_calib_json(cls, calib: dict) -> "Camera":
         """The camera of a ``calib.json`` dict (docs/calibrate-camera.md: ``K``, ``dist``,
-        ``q_cam_table``, ``t``, ``image_size``). Tangential and ``k3`` distortion must be zero (the
-        model has ``k1, k2`` only). Any field of the wrong type or shape raises ``ValueError``
-        naming it."""
+        ``q_cam_table``, ``t``, ``image_size``, and ``model`` when present). ``fx != fy``,
+        tangential or higher distortion are kept as they are (OpenCV's projection,
+        :meth:`from_intrinsics`); skew is refused. Any field of the wrong type or shape raises
+        ``ValueError`` naming it."""
         if not isinstance(calib, dict):
             raise ValueError(f"calib.json must hold a JSON object, got {type(calib).__name__}")
         missing = [k for k in ("K", "q_cam_table", "t") if k not in calib or calib[k] is None]
         if missing:
             raise ValueError(f"calib.json lacks {missing} (is it a usable calibration?)")
         K = _field(calib, "K", (3, 3))
-        if abs(K[0, 0] - K[1, 1]) > 1e-9 * abs(K[0, 0]) or K[0, 1] != 0 or np.any(K[2] != (0, 0, 1)):
-            raise ValueError("calib.json K must be [[f, 0, cx], [0, f, cy], [0, 0, 1]] (square pixels, "
-                             "no skew)")
-        dist = np.zeros(5)
-        if calib.get("dist") is not None:
-            d = _field(calib, "dist", None).ravel()
-            if d.size > 5:
-                raise ValueError(f"calib.json dist must hold at most 5 numbers, got {d.size}")
-            dist[:d.size] = d
-        if np.any(dist[2:] != 0):
-            raise ValueError("calib.json dist has tangential or k3 terms; the model supports k1, k2 only")
+        dist = np.zeros(0) if calib.get("dist") is None else _field(calib, "dist", None).ravel()
+        if 0 < dist.size < 4:
+            dist = np.r_[dist, np.zeros(4 - dist.size)]  # k1 (k2) alone: the rest zero
+        model = calib.get("model")
+        if model is not None and (not isinstance(model, str) or model.upper() not in cameras.CAMERA_MODELS):
+            raise ValueError(f"calib.json model must be one of {', '.join(cameras.CAMERA_MODELS)}, got {model!r}")
         size = calib.get("image_size")
         if size is not None:
             v = _field(calib, "image_size", (2,))
             if np.any(v != np.round(v)) or np.any(v < 1):
                 raise ValueError(f"calib.json image_size must be two positive integers, got {size!r}")
             size = (int(v[0]), int(v[1]))
-        return cls(float(K[0, 0]), (K[0, 2], K[1, 2]), tuple(_field(calib, "q_cam_table", (4,))),
-                   tuple(_field(calib, "t", (3,))), (dist[0], dist[1]), size, "calib.json")
+        try:
+            full = cameras.full_from_opencv(K, dist)
+        except ValueError as e:
+            raise ValueError(f"calib.json: {e}") from None
+        pose = cls(float(full[0]), (full[2], full[3]), tuple(_field(calib, "q_cam_table", (4,))),
+                   tuple(_field(calib, "t", (3,))))
+        return cls.from_intrinsics(K, dist, pose, "calib.json", model and model.upper(), size)
 
     @classmethod
     def guess(cls, image_size, tilt_deg: float = 135.0, fov_deg: float = 30.0,
@@ -173,10 +243,15 @@ class Camera:
                    tuple(t_cam_table), image_size=(w, h), source="guess")
 
     def to_json(self) -> dict:
-        return {"f_px": self.f_px, "pp": list(self.pp), "q_cam_table": list(self.q_cam_table),
-                "t_cam_table": list(self.t_cam_table), "k": list(self.k),
-                "image_size": None if self.image_size is None else list(self.image_size),
-                "source": self.source}
+        out = {"f_px": self.f_px, "pp": list(self.pp), "q_cam_table": list(self.q_cam_table),
+               "t_cam_table": list(self.t_cam_table), "k": list(self.k),
+               "image_size": None if self.image_size is None else list(self.image_size),
+               "source": self.source}
+        if self.intrinsics is not None:
+            out.update(model=self.camera_model,
+                       params=cameras.params_from_full(self.camera_model, self.intrinsics).tolist(),
+                       K=self.K().tolist(), dist=self.dist().tolist())
+        return out
 
 
 # -- options and result ---------------------------------------------------------------------------------
@@ -220,6 +295,8 @@ class SfmOptions:
     truth_metrics : tuple of {"similarity", "affine", "projective"}, 3D errors recorded per iteration
         when the truth is given (projective is slow: off by default).
     progress : bool, tqdm bars over stages and iterations.
+    refine_intrinsics : bool, with ``refine_camera``: also the focal length (False: only the pose,
+        the intrinsics of e.g. an OpenCV YAML kept as they are).
     """
 
     mode: str = "turntable"
@@ -241,6 +318,7 @@ class SfmOptions:
     sigma_px: float = 1.0
     truth_metrics: tuple = ("similarity",)
     progress: bool = False
+    refine_intrinsics: bool = True
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the first option out of range."""
@@ -415,7 +493,7 @@ class SfmResult:
         out.update({
             "angles_deg": angles,
             "f_px": m.f_px(p), "K": K.tolist(), "pp": K[:2, 2].tolist(),
-            "k": m.value(p, "k").tolist(), "q_cam_table": m.value(p, "q_cam_table").tolist(),
+            "k": m.dist_coeffs(p)[:2].tolist(), "q_cam_table": m.value(p, "q_cam_table").tolist(),
             "t_cam_table": m.t_cam_table(p).tolist(), "c": m.value(p, "c").tolist(),
             "tilt_deg": m.tilt_deg(p), "distance": m.distance(p),
             "image_size": None if self.camera.image_size is None else list(self.camera.image_size),
@@ -433,6 +511,9 @@ class SfmResult:
             "points": [{"track": int(tid), "xyz": xyz.tolist()}
                        for tid, xyz in zip(self.track_ids, p.points)],
         })
+        if m.projection == "opencv":  # a camera P1/P2 cannot hold: its COLMAP model and OpenCV's dist
+            out.update(model=m.camera_model, params=m.camera_params(p).tolist(),
+                       dist=m.dist_coeffs(p).tolist())
         errors = self.alignment_errors()
         if errors is not None:
             out["err3d"] = errors
@@ -542,9 +623,18 @@ def max_parallax_px(tracks: Tracks) -> float:
     return float(np.max(np.linalg.norm(hi - lo, axis=1)))
 
 
+def _focal_blocks(model: TurntableModel) -> tuple:
+    """The focal-length blocks of a P1 or OpenCV-projection model (``f``, or ``fx`` and ``fy``)."""
+    return tuple(b.name for b in model.global_blocks if b.name in ("f", "fx", "fy"))
+
+
 def camera_globals(model: TurntableModel, camera: Camera) -> Params:
-    """Neutral parameters of ``model`` carrying ``camera`` in its globals (P1 or P2)."""
+    """Neutral parameters of ``model`` carrying ``camera`` in its globals (P1, P2 or OpenCV's)."""
     t = np.asarray(camera.t_cam_table)
+    if model.projection == "opencv":
+        values = dict(zip(cameras.CAMERA_MODELS[model.camera_model],
+                          cameras.params_from_full(model.camera_model, camera.intrinsics)))
+        return model.initial_params(q_cam_table=np.asarray(camera.q_cam_table), t=t, **values)
     values = dict(q_cam_table=np.asarray(camera.q_cam_table), pp=np.asarray(camera.pp),
                   k=np.asarray(camera.k))
     if model.projection == "p1":
@@ -652,9 +742,7 @@ def pair_step_angles(data: _Data, camera: Camera) -> np.ndarray | None:
     The camera (intrinsics, distortion, ``R_cam_table``, ``t_cam_table``) is taken as known.
     """
     import cv2
-    K = np.array([[camera.f_px, 0, camera.pp[0]], [0, camera.f_px, camera.pp[1]], [0, 0, 1.0]])
-    dist = np.array([camera.k[0], camera.k[1], 0.0, 0.0])
-    x = cv2.undistortPoints(data.uv.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    x = cv2.undistortPoints(data.uv.reshape(-1, 1, 2), camera.K(), camera.dist()).reshape(-1, 2)
     R_ct, t_ct = quat_to_matrix(np.asarray(camera.q_cam_table)), np.asarray(camera.t_cam_table)
     F, P = data.frame_ids.size, data.track_ids.size
     row = np.full((F, P), -1, np.int64)
@@ -688,8 +776,10 @@ class _Problem:
     def __init__(self, data: _Data, camera: Camera, options: SfmOptions):
         self.data, self.camera, self.options = data, camera, options
         self.motion = "turntable" if options.mode == "turntable" else "rigid"
-        self.projection = ("p1" if (options.mode == "free" and options.refine_camera)
+        self.projection = ("opencv" if camera.intrinsics is not None
+                           else "p1" if (options.mode == "free" and options.refine_camera)
                            else options.projection)
+        self.camera_model = camera.camera_model if camera.intrinsics is not None else None
         self.n_frames, self.n_points = data.frame_ids.size, data.track_ids.size
         full = self.model(np.arange(self.n_frames), np.arange(self.n_points),
                           np.arange(data.iframe.size))
@@ -704,7 +794,8 @@ class _Problem:
         d = self.data
         return TurntableModel(np.searchsorted(points, d.ipoint[obs]), np.searchsorted(frames, d.iframe[obs]),
                               d.uv[obs], n_points=points.size, n_frames=frames.size, motion=self.motion,
-                              projection=self.projection, sqrt_info=d.sqrt_info[obs])
+                              projection=self.projection, camera_model=self.camera_model,
+                              sqrt_info=d.sqrt_info[obs])
 
     def window(self, n: int):
         """Frames ``0..n-1``, the points with two or more observations among them, and those
@@ -725,7 +816,7 @@ class _Problem:
         rank[points] = np.arange(points.size)
         m = TurntableModel(rank[d.ipoint[obs]], d.iframe[obs], d.uv[obs], n_points=points.size,
                            n_frames=frames.size, motion=self.motion, projection=self.projection,
-                           sqrt_info=d.sqrt_info[obs])
+                           camera_model=self.camera_model, sqrt_info=d.sqrt_info[obs])
         p0 = Params(self.params.points[points].copy(), self.params.frames[frames].copy(),
                     self.params.globals_.copy())
         scenario = "sfm" if self.options.refine_camera else "sfm_known_camera"
@@ -735,7 +826,11 @@ class _Problem:
             fa[0] = False
             pa[0, scale_component(m, p0)] = False
             if self.options.refine_camera:
-                ga[m.block("f")[1]] = True
+                for name in _focal_blocks(m):
+                    ga[m.block(name)[1]] = True
+        if self.options.refine_camera and not self.options.refine_intrinsics:
+            for name in _focal_blocks(m) + (("s", "eta") if m.projection == "p2" else ()):
+                ga[m.block(name)[1]] = False
         fa[np.bincount(m.iframe, minlength=frames.size) == 0] = False   # a frame nothing sees keeps its start
         m.point_active, m.frame_active, m.global_active = pa, fa, ga
         m.check_layout()
@@ -869,9 +964,10 @@ def camera_in_front(model: TurntableModel, params: Params) -> Params:
     out.points[...] = params.points @ S_y
     _, c_sl = model.block("c")
     out.globals_[c_sl] = params.globals_[c_sl] @ S_y
-    if model.projection == "p1":
-        _, f_sl = model.block("f")
-        out.globals_[f_sl] = -params.globals_[f_sl]
+    if model.projection in ("p1", "opencv"):
+        for name in _focal_blocks(model):
+            _, f_sl = model.block(name)
+            out.globals_[f_sl] = -params.globals_[f_sl]
         _, t_sl = model.block("t")
         out.globals_[t_sl] = S @ params.globals_[t_sl]
     else:
@@ -1147,7 +1243,7 @@ def gauge_reasons(model: TurntableModel) -> dict:
     frame 0 at the given camera, whose ``t_cam_table``, ``distance`` and ``c`` are then fixed, 0)."""
     if model.motion != "turntable":
         return {}
-    names = ("t",) if model.projection == "p1" else ("t_xy", "eta")
+    names = ("t_xy", "eta") if model.projection == "p2" else ("t",)
     pose = any(model.global_active[model.block(b)[1]].any() for b in names)
     return dict(CAMERA_GAUGE_REASONS) if pose else {}
 
