@@ -132,6 +132,118 @@ def _scipy(model, x0) -> dict:
             "cost": float(out.cost), "stats": {}}
 
 
+# -- the pycolmap comparison -------------------------------------------------------------------------
+
+COLMAP_SIZES = (2_400, 48_000, 240_000, 1_000_000)
+#: pycolmap's synthetic dataset: 50 images of one SIMPLE_PINHOLE camera, every point in all of them
+COLMAP_FRAMES = 50
+COLMAP_ITERATIONS = 5
+#: BAL's camera looks down -z with y up; COLMAP's down +z with y down: the same camera turned by
+#: 180 degrees about its x axis
+FLIP_YZ = np.diag([1.0, -1.0, -1.0])
+
+
+def colmap_dataset(n_obs: int, seed: int = 0):
+    """pycolmap's synthetic reconstruction with ``n_obs`` observations (``n_obs / 50`` points seen
+    by all 50 images), then 0.5 px image noise and perturbed poses and points for BA to remove."""
+    import pycolmap
+
+    pycolmap.set_random_seed(seed)
+    opt = pycolmap.SyntheticDatasetOptions()
+    opt.num_rigs, opt.num_cameras_per_rig, opt.num_frames_per_rig = 1, 1, COLMAP_FRAMES
+    opt.num_points3D = max(n_obs // COLMAP_FRAMES, 4)
+    opt.num_points2D_without_point3D = 0
+    opt.camera_model_id = pycolmap.CameraModelId.SIMPLE_PINHOLE
+    opt.camera_params = [1280.0, 512.0, 384.0]
+    rec = pycolmap.synthesize_dataset(opt)
+    noise = pycolmap.SyntheticNoiseOptions()
+    noise.point2D_stddev, noise.point3D_stddev = 0.5, 0.05
+    noise.rig_from_world_rotation_stddev, noise.rig_from_world_translation_stddev = 0.1, 0.01
+    pycolmap.synthesize_noise(noise, rec)
+    return rec
+
+
+def write_bal(rec, path: Path) -> None:
+    """Write a pycolmap reconstruction as a BAL file: images in id order, points in id order,
+    observations sorted by point; BAL coordinates are centred with y up, intrinsics ``(f, 0, 0)``."""
+    from scipy.spatial.transform import Rotation
+
+    image_ids, point_ids = sorted(rec.images), sorted(rec.points3D)
+    cam_of = {i: c for c, i in enumerate(image_ids)}
+    pt_of = {i: c for c, i in enumerate(point_ids)}
+    obs = []
+    for img_id in image_ids:
+        image = rec.images[img_id]
+        f, cx, cy = image.camera.params
+        for p2 in image.points2D:
+            if p2.has_point3D():
+                x, y = p2.xy
+                obs.append((pt_of[p2.point3D_id], cam_of[img_id], x - cx, cy - y))
+    obs.sort(key=lambda o: (o[0], o[1]))
+    lines = [f"{len(image_ids)} {len(point_ids)} {len(obs)}"]
+    lines += [f"{c} {p} {u:.17g} {v:.17g}" for p, c, u, v in obs]
+    for img_id in image_ids:
+        pose = rec.images[img_id].cam_from_world()
+        R = FLIP_YZ @ pose.rotation.matrix()
+        t = FLIP_YZ @ pose.translation
+        f = rec.images[img_id].camera.params[0]
+        lines += [f"{v:.17g}" for v in (*Rotation.from_matrix(R).as_rotvec(), *t, f, 0.0, 0.0)]
+    for pid in point_ids:
+        lines += [f"{v:.17g}" for v in rec.points3D[pid].xyz]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _colmap_run(folder: Path) -> dict:
+    """pycolmap's Ceres bundle adjustment of ``folder``'s model: poses and points free except the
+    first two images' poses (the gauge), intrinsics fixed, SPARSE_SCHUR, one thread, 5 iterations."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(folder))
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = opts.refine_extra_params = opts.refine_principal_point = False
+    opts.print_summary = False
+    opts.ceres.auto_select_solver_type = False
+    so = opts.ceres.solver_options
+    so.linear_solver_type = type(so.linear_solver_type).SPARSE_SCHUR
+    so.num_threads, so.max_num_iterations = 1, COLMAP_ITERATIONS
+    so.function_tolerance = so.gradient_tolerance = so.parameter_tolerance = 0.0
+    config = pycolmap.BundleAdjustmentConfig()
+    image_ids = sorted(rec.images)
+    for img_id in image_ids:
+        config.add_image(img_id)
+    for img_id in image_ids[:2]:
+        config.set_constant_rig_from_world_pose(rec.images[img_id].frame_id)
+    t, c = time.perf_counter(), time.process_time()
+    summary = pycolmap.create_default_bundle_adjuster(opts, config, rec).solve().ceres_summary
+    wall, seconds = time.perf_counter() - t, time.process_time() - c
+    return {"wall": wall, "seconds": seconds, "cost0": summary.initial_cost, "cost": summary.final_cost,
+            "iterations": summary.num_successful_steps + summary.num_unsuccessful_steps, "stats": {}}
+
+
+def bal_gauge_problem(path: Path):
+    """The BAL file as the engine solves it against pycolmap: intrinsics fixed, the first two
+    cameras fixed (pycolmap's gauge), points free."""
+    from reconstruct.bal import BALProblem, read_bal
+
+    problem, x0 = read_bal(path)
+    active = np.ones((problem.n_frames, 9), bool)
+    active[:, 6:] = False
+    active[:2] = False
+    problem = BALProblem(problem.iframe, problem.ipoint, problem.uv, problem.n_frames, problem.n_points,
+                         frame_active=active)
+    return problem, x0
+
+
+def _schur_bal_run(folder: Path) -> dict:
+    problem, x0 = bal_gauge_problem(folder / "problem.bal")
+    opts = SolveOptions(solver="schur", max_iterations=COLMAP_ITERATIONS, reject_sigma=None,
+                        function_tolerance=0.0, gradient_tolerance=0.0, parameter_tolerance=0.0)
+    t, c = time.perf_counter(), time.process_time()
+    res = solve(problem, x0, opts)
+    return {"wall": time.perf_counter() - t, "seconds": time.process_time() - c, "iterations": res.iterations,
+            "cost0": res.initial_cost, "cost": res.cost, "stats": {}}
+
+
 def run_one(solver: str, n_obs: int) -> dict:
     model, x0 = make_problem(n_obs)
     out = _scipy(model, x0) if solver == "scipy" else _engine(solver, model, x0)

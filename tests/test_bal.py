@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.engine.bal import BALProblem, project_snavely, read_bal, rodrigues, rodrigues_right_jacobian
+from reconstruct.engine.bal import BALProblem, project_snavely, read_bal
 from reconstruct.engine import SolveOptions, solve
 
 BAL = (Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "bal_dubrovnik_3_7_tiny"
@@ -40,19 +40,28 @@ def test_reader_counts_and_initial_cost():
     assert 0.5 * np.sum(r ** 2) == pytest.approx(2764.22, abs=0.01)
 
 
-def test_rodrigues_matches_scipy_and_its_jacobian():
+def test_projection_matches_scipy_rotations_at_all_angles():
+    """The per-component Rodrigues of project_snavely against SciPy's rotation matrices, down to
+    the Taylor branch (angles 1e-6) and zero; and its Jacobians by central differences there."""
     rng = np.random.default_rng(0)
     w = np.concatenate([rng.normal(0, 1, (20, 3)), rng.normal(0, 1e-6, (5, 3)), np.zeros((1, 3))])
-    np.testing.assert_allclose(rodrigues(w), Rotation.from_rotvec(w).as_matrix(), atol=1e-15)
-    X = rng.normal(0, 1, (w.shape[0], 3))
-    analytic = -rodrigues(w) @ np.cross(X[:, :, None], np.eye(3)[None], axis=1) @ rodrigues_right_jacobian(w)
-    h = 1e-6
+    cams = np.concatenate([w, rng.normal(0, 1, (26, 2)), rng.uniform(5, 10, (26, 1)),
+                           np.full((26, 1), 800.0), rng.normal(0, 0.01, (26, 2))], axis=1)
+    X = rng.normal(0, 1, (26, 3))
+    P = np.einsum("nij,nj->ni", Rotation.from_rotvec(w).as_matrix(), X) + cams[:, 3:6]
+    p = -P[:, :2] / P[:, 2:]
+    n2 = np.sum(p ** 2, axis=1, keepdims=True)
+    expected = cams[:, 6:7] * (1 + cams[:, 7:8] * n2 + cams[:, 8:9] * n2 ** 2) * p
+    # pixel values ~1e2-1e3: rounding ~1e-13, SciPy's matrices exact to ~1e-16
+    np.testing.assert_allclose(project_snavely(cams, X, False)[0], expected, rtol=1e-12, atol=1e-10)
+    _, _, J_cam = project_snavely(cams, X)
+    h = 1e-7
     for c in range(3):
-        d = np.zeros(3)
+        d = np.zeros(9)
         d[c] = h
-        num = (np.einsum("nij,nj->ni", rodrigues(w + d), X) - np.einsum("nij,nj->ni", rodrigues(w - d), X)) / (2 * h)
-        # central difference, h = 1e-6 on O(1) values: error ~1e-10
-        np.testing.assert_allclose(analytic[:, :, c], num, atol=1e-8)
+        num = (project_snavely(cams + d, X, False)[0] - project_snavely(cams - d, X, False)[0]) / (2 * h)
+        # pixels ~1e3 per radian, h = 1e-7: rounding ~1e-13 * 1e3 / 1e-7 = 1e-3, truncation ~1e-11
+        np.testing.assert_allclose(J_cam[:, :, c], num, rtol=1e-6, atol=5e-3)
 
 
 def test_projection_jacobians_central_difference():

@@ -118,8 +118,8 @@ def test_dense_and_block_sparse_w_give_the_same_step():
     layout = Layout(model)
     ev = model.evaluate(x0)
     steps = []
-    for dense in (True, False):
-        st = Structure(layout, model.ipoint, model.iframe, np.ones(model.n_observations, bool), dense_w=dense)
+    for dense in ("dense", "chunks", "bsr"):
+        st = Structure(layout, model.ipoint, model.iframe, np.ones(model.n_observations, bool), w_form=dense)
         lin = linearize(model, st, x0, ev, "none", 1.0)
         D_p, D_c = damping(lin, layout, *jacobi_scale(lin, layout), 1e-6, 1e32)
         steps.append(solve_step(lin, st, D_p, D_c, 1e4))

@@ -109,7 +109,7 @@ def build_covariance(layout: Layout, C_c: np.ndarray, C_points: np.ndarray | Non
     index = []
     for c in layout.c_active:
         if c < layout.nfft:
-            name, _, comp = f_labels[c % layout.ft]
+            name, _, comp = f_labels[layout.f_cols[c % layout.ft]]
             index.append(("frame", name, int(c // layout.ft), comp))
         else:
             name, _, comp = g_labels[layout.g_cols[c - layout.nfft]]

@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct.geometry.problem import Block, Evaluation, LeastSquaresProblem, Params
-from reconstruct.geometry.rotations import skew
 
 BAL_POINT_BLOCKS = (Block("point", 3),)
 BAL_CAMERA_BLOCKS = (Block("rotation", 3), Block("translation", 3), Block("intrinsics", 3))
@@ -27,64 +26,89 @@ BAL_CAMERA_BLOCKS = (Block("rotation", 3), Block("translation", 3), Block("intri
 SMALL_ANGLE = 1e-4
 
 
-def rodrigues(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(N, 3, 3)`` of axis-angle vectors ``(N, 3)`` (radians)."""
-    theta2 = np.einsum("ni,ni->n", rotvec, rotvec)
+#: observations per pass of :func:`project_snavely` (its ~100 temporaries stay in cache)
+_CHUNK = 32768
+
+
+def _rotation_coefficients(w: np.ndarray):
+    """``a = sin t / t``, ``b = (1 - cos t) / t^2``, ``c = (t - sin t) / t^3`` of axis-angle rows
+    ``w (N, 3)`` (``t = |w|``), by their Taylor series below ``SMALL_ANGLE``; and ``t^2``."""
+    theta2 = np.einsum("ni,ni->n", w, w)
     theta = np.sqrt(theta2)
     small = theta < SMALL_ANGLE
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe ** 2)
-    K = skew(rotvec)
-    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
-
-
-def rodrigues_right_jacobian(rotvec: np.ndarray) -> np.ndarray:
-    """Right Jacobian ``J_r (N, 3, 3)`` of SO(3): ``R(w + d) ~= R(w) exp([J_r(w) d]x)``, so
-    ``d (R(w) X) / d w = -R(w) [X]x J_r(w)``."""
-    theta2 = np.einsum("ni,ni->n", rotvec, rotvec)
-    theta = np.sqrt(theta2)
-    small = theta < SMALL_ANGLE
-    safe = np.where(small, 1.0, theta)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe ** 2)
     c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe ** 3)
-    K = skew(rotvec)
-    return np.eye(3) - b[:, None, None] * K + c[:, None, None] * (K @ K)
+    return a, b, c, theta2
 
 
 def project_snavely(cameras: np.ndarray, X: np.ndarray, jacobians: bool = True):
     """Snavely's projection of points ``X (N, 3)`` by cameras ``(N, 9)``.
 
+    Written out per component: ``R X = X + a w x X + b w x (w x X)`` (Rodrigues), ``R = (1 - b t^2) I
+    + a [w]x + b w w^T`` and ``d(R X)/dw = -[R X]x J_l(w)`` with the left Jacobian
+    ``J_l = (1 - c t^2) I + b [w]x + c w w^T`` (``[Y]x [w]x = w Y^T - (Y.w) I``). The Jacobians are
+    stored observation-last (their ``transpose(1, 2, 0)`` is contiguous).
+
     Returns
     -------
     u : (N, 2) pixels.
-    J_X : (N, 2, 3) and J_cam : (N, 2, 9), if ``jacobians``.
+    J_X : (N, 2, 3) and J_cam : (N, 2, 9), if ``jacobians`` (else None).
     """
-    R = rodrigues(cameras[:, 0:3])
-    P = np.einsum("nij,nj->ni", R, X) + cameras[:, 3:6]
-    z = P[:, 2]
-    p = -P[:, :2] / z[:, None]
-    f, k1, k2 = cameras[:, 6], cameras[:, 7], cameras[:, 8]
-    n2 = np.einsum("ni,ni->n", p, p)
+    n = X.shape[0]
+    u = np.empty((n, 2))
+    J_X = np.empty((2, 3, n)).transpose(2, 0, 1) if jacobians else None
+    J_cam = np.empty((2, 9, n)).transpose(2, 0, 1) if jacobians else None
+    for s in range(0, n, _CHUNK):
+        rows = slice(s, min(s + _CHUNK, n))
+        _project_rows(cameras[rows], X[rows], u[rows], J_X[rows] if jacobians else None,
+                      J_cam[rows] if jacobians else None)
+    return u, J_X, J_cam
+
+
+def _project_rows(cam: np.ndarray, X: np.ndarray, u: np.ndarray, J_X, J_cam) -> None:
+    w = [cam[:, i] for i in range(3)]
+    x = [X[:, i] for i in range(3)]
+    a, b, c, theta2 = _rotation_coefficients(cam[:, 0:3])
+    wx = [w[1] * x[2] - w[2] * x[1], w[2] * x[0] - w[0] * x[2], w[0] * x[1] - w[1] * x[0]]
+    wwx = [w[1] * wx[2] - w[2] * wx[1], w[2] * wx[0] - w[0] * wx[2], w[0] * wx[1] - w[1] * wx[0]]
+    Y = [x[i] + a * wx[i] + b * wwx[i] for i in range(3)]                  # R X
+    P = [Y[i] + cam[:, 3 + i] for i in range(3)]
+    inv_z = 1.0 / P[2]
+    p = [-P[0] * inv_z, -P[1] * inv_z]
+    f, k1, k2 = cam[:, 6], cam[:, 7], cam[:, 8]
+    n2 = p[0] * p[0] + p[1] * p[1]
     dist = 1.0 + k1 * n2 + k2 * n2 * n2
-    u = (f * dist)[:, None] * p
-    if not jacobians:
-        return u, None, None
-    # dp/dP for p = -P_xy / P_z
-    dp_dP = np.zeros((X.shape[0], 2, 3))
-    dp_dP[:, 0, 0] = dp_dP[:, 1, 1] = -1.0 / z
-    dp_dP[:, :, 2] = P[:, :2] / (z * z)[:, None]
-    # du/dp = f (dist I + 2 (k1 + 2 k2 |p|^2) p p^T)
-    du_dp = (f * dist)[:, None, None] * np.eye(2) + \
-        (2.0 * f * (k1 + 2.0 * k2 * n2))[:, None, None] * np.einsum("ni,nj->nij", p, p)
-    du_dP = du_dp @ dp_dP
-    J_cam = np.empty((X.shape[0], 2, 9))
-    J_cam[:, :, 0:3] = -du_dP @ R @ skew(X) @ rodrigues_right_jacobian(cameras[:, 0:3])
-    J_cam[:, :, 3:6] = du_dP
-    J_cam[:, :, 6] = dist[:, None] * p
-    J_cam[:, :, 7] = (f * n2)[:, None] * p
-    J_cam[:, :, 8] = (f * n2 * n2)[:, None] * p
-    return u, du_dP @ R, J_cam
+    fd = f * dist
+    u[:, 0] = fd * p[0]
+    u[:, 1] = fd * p[1]
+    if J_X is None:
+        return
+    # du/dP = -(1/z) [A | A p] with A = du/dp = f dist I + g p p^T, g = 2 f (k1 + 2 k2 |p|^2)
+    g = 2.0 * f * (k1 + 2.0 * k2 * n2)
+    s_ = fd + g * n2
+    D = [[-(fd + g * p[0] * p[0]) * inv_z, -(g * p[0] * p[1]) * inv_z, -(s_ * p[0]) * inv_z],
+         [-(g * p[0] * p[1]) * inv_z, -(fd + g * p[1] * p[1]) * inv_z, -(s_ * p[1]) * inv_z]]
+    diag = 1.0 - b * theta2
+    R = [[diag + b * w[0] * w[0], -a * w[2] + b * w[0] * w[1], a * w[1] + b * w[0] * w[2]],
+         [a * w[2] + b * w[0] * w[1], diag + b * w[1] * w[1], -a * w[0] + b * w[1] * w[2]],
+         [-a * w[1] + b * w[0] * w[2], a * w[0] + b * w[1] * w[2], diag + b * w[2] * w[2]]]
+    # d(R X)/dw = -[(1 - c t^2) [Y]x + b (w Y^T - (Y.w) I) + c (Y x w) w^T]
+    e = 1.0 - c * theta2
+    yw = Y[0] * w[0] + Y[1] * w[1] + Y[2] * w[2]
+    ycw = [Y[1] * w[2] - Y[2] * w[1], Y[2] * w[0] - Y[0] * w[2], Y[0] * w[1] - Y[1] * w[0]]
+    Yx = [[0.0, -Y[2], Y[1]], [Y[2], 0.0, -Y[0]], [-Y[1], Y[0], 0.0]]
+    dPdw = [[-(e * Yx[i][j] + b * (w[i] * Y[j] - (yw if i == j else 0.0)) + c * ycw[i] * w[j])
+             for j in range(3)] for i in range(3)]
+    for r in range(2):
+        for j in range(3):
+            J_X[:, r, j] = D[r][0] * R[0][j] + D[r][1] * R[1][j] + D[r][2] * R[2][j]
+            J_cam[:, r, j] = D[r][0] * dPdw[0][j] + D[r][1] * dPdw[1][j] + D[r][2] * dPdw[2][j]
+            J_cam[:, r, 3 + j] = D[r][j]
+        J_cam[:, r, 6] = dist * p[r]
+        J_cam[:, r, 7] = f * n2 * p[r]
+        J_cam[:, r, 8] = f * n2 * n2 * p[r]
 
 
 class BALProblem(LeastSquaresProblem):

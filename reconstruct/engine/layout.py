@@ -114,9 +114,10 @@ class GroupLayout:
 class Layout:
     """The three groups of a problem plus the flat layout of the reduced (frames + globals) system.
 
-    The reduced vector ``c`` is the frames' tangent coordinates, frame by frame, then the *active*
-    global tangent coordinates ``g_cols`` (inactive globals are left out altogether). ``c_active``
-    indexes the estimated coordinates of ``c``. Points enter the solve only if some point component
+    The reduced vector ``c`` is the frames' tangent coordinates ``f_cols`` (those active in some
+    frame; a coordinate inactive in every frame, such as BAL's intrinsics when they are known, is
+    left out altogether), frame by frame, then the *active* global tangent coordinates ``g_cols``
+    (inactive globals are left out likewise). ``c_active`` indexes the estimated coordinates of ``c``. Points enter the solve only if some point component
     is active (``points_solved``); otherwise (calibration) they are constants of the model.
     """
 
@@ -131,24 +132,29 @@ class Layout:
         self.n_frames = p.n_frames if self.frame.dim else 0
         self.points_solved = bool(self.n_points and self.point.t_active.any())
         self.g_cols = np.flatnonzero(self.glob.t_active[0])
-        self.pt, self.ft, self.gt = self.point.tdim, self.frame.tdim, int(self.g_cols.size)
+        f_active = self.frame.t_active[: self.n_frames]
+        self.f_cols = np.flatnonzero(f_active.any(axis=0))
+        self.pt, self.ft, self.gt = self.point.tdim, int(self.f_cols.size), int(self.g_cols.size)
         self.nfft = self.n_frames * self.ft
         self.n_c = self.nfft + self.gt
-        self.c_mask = np.concatenate([self.frame.t_active[: self.n_frames].ravel(), np.ones(self.gt, bool)])
+        self.c_mask = np.concatenate([f_active[:, self.f_cols].ravel(), np.ones(self.gt, bool)])
         self.c_active = np.flatnonzero(self.c_mask)
         self.n_active = int(self.point.t_active[: self.n_points].sum() + self.c_mask.sum())
 
     def c_position(self, group: str, item: int, tangent_index: np.ndarray) -> np.ndarray:
         """Positions in ``c`` of tangent coordinates of frame ``item`` or of the globals."""
         if group == "frame":
-            return item * self.ft + tangent_index
+            return item * self.ft + np.searchsorted(self.f_cols, tangent_index)
         return self.nfft + np.searchsorted(self.g_cols, tangent_index)
 
     def plus(self, x: Params, delta_points: np.ndarray, delta_c: np.ndarray) -> Params:
         """Move ``x`` by a tangent step: points ``(n_points, pt)``, reduced ``c`` ``(n_c,)``."""
         points = self.point.plus(x.points, delta_points) if self.points_solved else x.points.copy()
-        frames = (self.frame.plus(x.frames, delta_c[: self.nfft].reshape(self.n_frames, self.ft))
-                  if self.n_frames else x.frames.copy())
+        frames = x.frames.copy()
+        if self.n_frames:
+            delta_f = np.zeros((self.n_frames, self.frame.tdim))
+            delta_f[:, self.f_cols] = delta_c[: self.nfft].reshape(self.n_frames, self.ft)
+            frames = self.frame.plus(x.frames, delta_f)
         glob = x.globals_.copy()
         if self.gt:
             delta_g = np.zeros(self.glob.tdim)

@@ -22,6 +22,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from reconstruct.engine.layout import Layout
+from reconstruct.engine.linear import block_inverses, pcg, solve_dense, solve_sparse
 from reconstruct.engine.loss import correction
 from reconstruct.geometry.problem import Evaluation, LeastSquaresProblem, Params
 
@@ -65,8 +66,82 @@ class Segments:
 
 #: ``W`` (frames + globals x points) is held dense, ``(n_points, pt, n_c)``, up to this many entries
 #: (80 MB): a turntable with 36 one-angle frames and 55k points needs 7e6. Beyond it (many cameras,
-#: as in BAL) the frame part stays a block-sparse BSR matrix.
+#: as in BAL) ``W V^-1 W^T`` is summed over chunks of points (:class:`PointChunk`), or, where the
+#: points of a chunk share few frames, formed as a block-sparse BSR product.
 DENSE_W_MAX_ENTRIES = 10_000_000
+#: a chunk's dense ``W^T`` ``(points, pt, columns)`` has about this many entries at most (16 MB)
+CHUNK_W_MAX_ENTRIES = 2_000_000
+#: chunks are used when their dense products take at most this many times the multiply-adds of
+#: the per-point products ``W_i V_i^-1 W_i^T`` over each point's own frames
+CHUNK_WASTE_MAX = 3.0
+W_FORMS = ("dense", "chunks", "bsr")
+
+
+@dataclass
+class PointChunk:
+    """Points whose ``W_i V_i^-1 W_i^T`` are summed by one dense product over the frames they see.
+
+    Attributes
+    ----------
+    points : (n,) the chunk's points; pairs : (m,) their (frame, point) pairs (``Structure``'s index).
+    local_point, local_frame : (m,) each pair's point in ``points`` and frame in ``frames``.
+    frames : (f,) the frames the chunk's points are seen in, sorted.
+    cols : (f ft + gt,) positions in ``c`` of the chunk's columns: those frames', then the globals'.
+    """
+
+    points: np.ndarray
+    pairs: np.ndarray
+    local_point: np.ndarray
+    local_frame: np.ndarray
+    frames: np.ndarray
+    cols: np.ndarray
+
+
+def point_chunks(pair_point: np.ndarray, pair_frame: np.ndarray, layout: Layout) -> tuple[list, float]:
+    """Chunks of points that see mostly the same frames, and the waste of their dense products.
+
+    Points are ordered by the first frame they are seen in and cut where that frame moves by half
+    the median track length (frames per point), and into pieces of at most
+    ``CHUNK_W_MAX_ENTRIES`` dense entries. Every point seen in every frame (pycolmap's synthetic
+    data): one chunk per ``CHUNK_W_MAX_ENTRIES``; a turntable sequence: chunks along the sequence.
+
+    Returns
+    -------
+    chunks : list of PointChunk
+    waste : float, multiply-adds of the chunks' products over those of the per-point products.
+    """
+    lay = layout
+    ft, pt, gt = lay.ft, lay.pt, lay.gt
+    track = np.bincount(pair_point, minlength=lay.n_points)
+    seen, first_pair = np.unique(pair_point, return_index=True)       # pairs are sorted by frame
+    first = pair_frame[first_pair]
+    span = max(1, int(np.median(track[seen])) // 2)
+    order = np.lexsort((seen, first))
+    points, key = seen[order], first[order] // span
+    width = (int(np.median(track[seen])) + span) * ft + gt
+    max_points = max(1, CHUNK_W_MAX_ENTRIES // (pt * max(width, 1)))
+    group_start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    position = np.arange(points.size) - np.repeat(group_start, np.diff(np.r_[group_start, points.size]))
+    label = np.cumsum(np.r_[True, (key[1:] != key[:-1]) | (position[1:] % max_points == 0)]) - 1
+    chunk_of_point = np.full(lay.n_points, -1)
+    chunk_of_point[points] = label
+    chunk_of_pair = chunk_of_point[pair_point]
+    pair_order = np.argsort(chunk_of_pair, kind="stable")
+    n_chunks = int(label[-1]) + 1 if label.size else 0
+    pair_bounds = np.searchsorted(chunk_of_pair[pair_order], np.arange(n_chunks + 1))
+    point_bounds = np.searchsorted(label, np.arange(n_chunks + 1))
+    local = np.zeros(lay.n_points, np.int64)
+    chunks, dense_cost = [], 0.0
+    for c in range(n_chunks):
+        pts = points[point_bounds[c]:point_bounds[c + 1]]
+        pairs = pair_order[pair_bounds[c]:pair_bounds[c + 1]]
+        frames, local_frame = np.unique(pair_frame[pairs], return_inverse=True)
+        local[pts] = np.arange(pts.size)
+        cols = np.concatenate([(frames[:, None] * ft + np.arange(ft)).ravel(), lay.nfft + np.arange(gt)])
+        chunks.append(PointChunk(pts, pairs, local[pair_point[pairs]], local_frame.ravel(), frames, cols))
+        dense_cost += pts.size * float(cols.size) ** 2
+    exact_cost = float(np.sum((track[seen] * ft + gt).astype(float) ** 2))
+    return chunks, dense_cost / max(exact_cost, 1.0)
 
 
 @dataclass
@@ -76,35 +151,65 @@ class Structure:
     Attributes
     ----------
     used : (N,) bool, observations in the cost (the others get zero weight).
+    linear_solver : {"dense_schur", "sparse_schur", "iterative_schur"}, how the reduced system is
+        solved (:mod:`reconstruct.engine.linear`).
+    w_form : {"dense", "chunks", "bsr"}, how ``W V^-1 W^T`` is formed (default: ``dense`` for a
+        dense solve when ``W`` has at most ``DENSE_W_MAX_ENTRIES`` entries, else ``chunks`` when
+        their waste is at most ``CHUNK_WASTE_MAX``, else ``bsr``; the iterative solver forms none).
     pair_of_obs : (N,) index of each observation's distinct (frame, point) pair; pairs are sorted by
         frame, ``pair_point``, ``pair_frame`` (n_pairs,) are the point and frame of each pair and
         ``pair_indptr`` (n_frames + 1,) delimits the pairs of each frame.
-    dense_w : bool, hold ``W`` dense (default: when it has at most ``DENSE_W_MAX_ENTRIES`` entries).
+    chunks : list of PointChunk (``w_form == "chunks"``).
+    iterative_tolerance, max_linear_iterations : the conjugate gradients' stopping rule
+        (``iterative_schur``): relative residual, iterations.
     """
 
     layout: Layout
     ipoint: np.ndarray
     iframe: np.ndarray
     used: np.ndarray
-    dense_w: bool | None = None
+    linear_solver: str = "dense_schur"
+    w_form: str | None = None
+    iterative_tolerance: float = 1e-10
+    max_linear_iterations: int = 500
     _buffers: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         lay = self.layout
         self.n_used = int(self.used.sum())
-        if self.dense_w is None:
-            self.dense_w = lay.n_points * lay.n_c * lay.pt <= DENSE_W_MAX_ENTRIES
+        self.linear_iterations = []                # conjugate-gradient iterations per iterative solve
         if lay.points_solved:
             self.by_point = Segments(self.ipoint, lay.n_points)
         if lay.n_frames:
             self.by_frame = Segments(self.iframe, lay.n_frames)
-        if lay.points_solved and lay.n_frames:
+            self.frame_order = (np.arange(self.iframe.size) if self.by_frame.is_sorted
+                                else np.argsort(self.iframe, kind="stable"))
+            self.frame_bounds = np.searchsorted(self.iframe[self.frame_order], np.arange(lay.n_frames + 1))
+        with_pairs = lay.points_solved and lay.n_frames
+        if with_pairs:
             key = self.iframe * lay.n_points + self.ipoint
             uniq, self.pair_of_obs = np.unique(key, return_inverse=True)
             self.pair_point = uniq % lay.n_points
             self.pair_frame = uniq // lay.n_points
             self.pair_indptr = np.searchsorted(self.pair_frame, np.arange(lay.n_frames + 1))
             self.by_pair = Segments(self.pair_of_obs, uniq.size)
+        if self.w_form is None:
+            if (self.linear_solver == "dense_schur"
+                    and lay.n_points * lay.n_c * lay.pt <= DENSE_W_MAX_ENTRIES) or not with_pairs:
+                self.w_form = "dense"
+            elif self.linear_solver == "iterative_schur":
+                self.w_form = "bsr"
+            else:
+                self.chunks, waste = point_chunks(self.pair_point, self.pair_frame, lay)
+                self.w_form = "chunks" if waste <= CHUNK_WASTE_MAX else "bsr"
+        elif self.w_form == "chunks":
+            self.chunks, _ = point_chunks(self.pair_point, self.pair_frame, lay)
+        if self.w_form == "dense" and self.linear_solver != "dense_schur":
+            self.w_form = "bsr" if with_pairs else "dense"
+
+    @property
+    def dense_w(self) -> bool:
+        return self.w_form == "dense"
 
     def buffer(self, name: str, shape: tuple, zeros: bool = False) -> np.ndarray:
         """A work array kept for the whole solve (fresh 100-MB arrays every iteration cost page
@@ -146,7 +251,9 @@ class Linearization:
     Jt : (k, pt + ft + gt, N) corrected tangent Jacobian rows w.r.t. the observation's point (A),
         frame (B) and the active globals (C); ``At``, ``Bt``, ``Ct`` are views of it. A work array
         of the :class:`Structure`: the next :func:`linearize` with the same structure overwrites it.
-    V : (n_points, pt, pt); g_p : (n_points, pt); U : (n_c, n_c); g_c : (n_c,);
+    V : (n_points, pt, pt); g_p : (n_points, pt); g_c : (n_c,);
+    U_ff : (n_frames, ft, ft) the diagonal blocks of ``U``'s frame part; U_fg : (n_frames ft, gt);
+    U_gg : (gt, gt); ``U`` (n_c, n_c) is them assembled dense (on first use).
     W_fp : (n_pairs, ft, pt); W_gp : (n_points, gt, pt).
     W_dense : ``W^T`` per point, ``(n_points, pt, n_c)`` (:func:`dense_w`), built on first use.
     """
@@ -176,7 +283,22 @@ class Linearization:
 
     @property
     def diag_c(self) -> np.ndarray:
-        return np.diag(self.U)
+        return np.concatenate([np.diagonal(self.U_ff, axis1=1, axis2=2).ravel(), np.diag(self.U_gg)])
+
+    @property
+    def U(self) -> np.ndarray:
+        """``U`` dense ``(n_c, n_c)``, assembled once from its blocks."""
+        if getattr(self, "_U", None) is None:
+            nf, ft = self.U_ff.shape[:2]
+            nfft = nf * ft
+            U = np.zeros((nfft + self.U_gg.shape[0],) * 2)
+            rows = (np.arange(nf)[:, None, None] * ft + np.arange(ft)[None, :, None]).repeat(ft, 2)
+            U[rows.ravel(), rows.transpose(0, 2, 1).ravel()] = self.U_ff.ravel()
+            U[:nfft, nfft:] = self.U_fg
+            U[nfft:, :nfft] = self.U_fg.T
+            U[nfft:, nfft:] = self.U_gg
+            self._U = U
+        return self._U
 
 
 def robust_cost(ev: Evaluation, loss: str, loss_scale: float, used: np.ndarray) -> float:
@@ -229,7 +351,10 @@ def linearize(problem: LeastSquaresProblem, st: Structure, x: Params, ev: Evalua
         if not lay.point.all_active:
             Jt[:, :pt] *= lay.point.t_active.T[:, st.ipoint]
     if ft:
-        Jt[:, pt:pt + ft] = lay.frame.to_tangent(ev.J_frame, x.frames[st.iframe]).transpose(1, 2, 0)
+        J_frame = lay.frame.to_tangent(ev.J_frame, x.frames[st.iframe])
+        if ft < lay.frame.tdim:                       # coordinates inactive in every frame: dropped
+            J_frame = J_frame[:, :, lay.f_cols]
+        Jt[:, pt:pt + ft] = J_frame.transpose(1, 2, 0)
     if lay.gt:
         T = lay.glob.global_tangent_map(x.globals_, lay.g_cols)           # (global_dim, gt)
         _sparse_map_rows(ev.J_global.transpose(1, 2, 0), T, Jt[:, pt + ft:])
@@ -255,7 +380,8 @@ def _normal_equations(lin: Linearization, st: Structure) -> None:
     pt, ft, gt, nf, n_p = lin.pt, lin.ft, lay.gt, lay.n_frames, lay.n_points
     nfft = lay.nfft
     n = rt.shape[1]
-    U = np.zeros((lay.n_c, lay.n_c))
+    lin.U_ff = np.zeros((nf, ft, ft))
+    lin.U_fg = np.zeros((nfft, gt))
     g_c = np.zeros(lay.n_c)
     g = np.einsum("kan,kn->an", Jt, rt)                                     # J^T r rows, (pt+ft+gt, N)
     if pt:
@@ -266,20 +392,30 @@ def _normal_equations(lin: Linearization, st: Structure) -> None:
         if ft:
             lin.W_fp = st.by_pair.sums(P[pt:pt + ft].reshape(ft * pt, n)).reshape(-1, ft, pt)
     if ft:
-        Q = _outer(Jt[:, pt:], lin.Bt, st.buffer("Q", (ft + gt, ft, n)))    # [B^T B; C^T B]
-        U_ff = st.by_frame.sums(Q[:ft].reshape(ft * ft, n)).reshape(nf, ft, ft)
-        rows = (np.arange(nf)[:, None, None] * ft + np.arange(ft)[None, :, None]).repeat(ft, 2)
-        cols = (np.arange(nf)[:, None, None] * ft + np.arange(ft)[None, None, :]).repeat(ft, 1)
-        U[rows.ravel(), cols.ravel()] = U_ff.ravel()
+        G = _frame_products(Jt[:, pt:], ft, st)                              # [B^T B; C^T B]
+        lin.U_ff = G[:, :ft]
         g_c[:nfft] = st.by_frame.sums(g[pt:pt + ft]).ravel()
-        U_gf = st.by_frame.sums(Q[ft:].reshape(gt * ft, n)).reshape(nf, gt, ft)
-        U_fg = U_gf.transpose(0, 2, 1).reshape(nfft, gt)
-        U[:nfft, nfft:] = U_fg
-        U[nfft:, :nfft] = U_fg.T
+        lin.U_fg = G[:, ft:].transpose(0, 2, 1).reshape(nfft, gt)
     Ct = lin.Ct
-    U[nfft:, nfft:] = sum(Ct[kk] @ Ct[kk].T for kk in range(Ct.shape[0]))
+    lin.U_gg = np.zeros((gt, gt)) + sum(Ct[kk] @ Ct[kk].T for kk in range(Ct.shape[0]))
     g_c[nfft:] = g[pt + ft:].sum(axis=1)
-    lin.U, lin.g_c = U, g_c
+    lin.g_c = g_c
+
+
+def _frame_products(JB: np.ndarray, ft: int, st: Structure) -> np.ndarray:
+    """``sum_k [B; C]_k^T B_k`` per frame, ``(n_frames, ft + gt, ft)``, from the frame and global
+    Jacobian rows ``JB (k, ft + gt, N)``: one matrix product over each frame's observations (no
+    per-observation ``(ft + gt) x ft`` products held: 288 MB at a million BAL observations)."""
+    nf = st.layout.n_frames
+    out = np.zeros((nf, JB.shape[1], ft))
+    for f in range(nf):
+        a, b = st.frame_bounds[f], st.frame_bounds[f + 1]
+        if a == b:
+            continue
+        obs = slice(a, b) if st.by_frame.is_sorted else st.frame_order[a:b]
+        M = JB[:, :, obs].transpose(1, 0, 2).reshape(JB.shape[1], -1)        # (ft + gt, k n_f)
+        out[f] = M @ M[:ft].T
+    return out
 
 
 def jacobi_scale(lin: Linearization, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
@@ -318,48 +454,201 @@ def dense_w(lin: Linearization, st: Structure) -> np.ndarray:
     return W
 
 
-def _reduced_system(lin: Linearization, st: Structure, V_inv: np.ndarray, S: np.ndarray):
-    """Subtract ``W V^-1 W^T`` from ``S`` in place; return ``W V^-1 g_p`` ``(n_c,)`` and a function
-    ``delta_c -> W^T delta_c`` ``(n_points, pt)`` for the back-substitution."""
+def _chunk_products(lin: Linearization, st: Structure, V_inv: np.ndarray):
+    """Per :class:`PointChunk`: ``(cols, W V^-1 W^T, W V^-1 g_p)`` over the chunk's points, restricted
+    to its columns ``cols`` of ``c``; one dense product per chunk (each point's contribution to the
+    reduced system is dense over the frames it is seen in)."""
     lay = st.layout
-    nfft, n_c, n_p = lay.nfft, lay.n_c, lay.n_points
-    if st.dense_w:
-        if lin.W_dense is None:                 # once per linearization, reused by rejected steps
-            lin.W_dense = dense_w(lin, st)
-        W = lin.W_dense                                                    # (n_p, pt, n_c)
-        T = np.matmul(V_inv.transpose(0, 2, 1), W).reshape(-1, n_c)       # rows of (W V^-1)^T
-        S -= T.T @ W.reshape(-1, n_c)
-        return T.T @ lin.g_p.ravel(), lambda delta_c: W @ delta_c
-    extra = np.zeros(n_c)
-    Tg = np.matmul(lin.W_gp, V_inv)                                        # (n_p, gt, pt)
-    S[nfft:, nfft:] -= np.tensordot(Tg, lin.W_gp, axes=([0, 2], [0, 2]))
-    extra[nfft:] = np.tensordot(Tg, lin.g_p, axes=([0, 2], [0, 1]))
-    W_bsr = None
-    if lay.n_frames:
-        W_bsr = st.bsr(lin.W_fp)
-        T_bsr = st.bsr(np.matmul(lin.W_fp, V_inv[st.pair_point]))
-        S[:nfft, :nfft] -= (T_bsr @ W_bsr.T).toarray()
-        S_fg = T_bsr @ lin.W_gp.transpose(0, 2, 1).reshape(n_p * lay.pt, lay.gt)
-        S[:nfft, nfft:] -= S_fg
-        S[nfft:, :nfft] -= S_fg.T
-        extra[:nfft] = T_bsr @ lin.g_p.ravel()
+    pt, ft, gt = lay.pt, lay.ft, lay.gt
+    comp = np.arange(pt)[None, :, None]
+    for ch in st.chunks:
+        n_loc = ch.cols.size
+        W = np.zeros((ch.points.size, pt, n_loc))                           # W^T per point, local columns
+        W[ch.local_point[:, None, None], comp, (ch.local_frame * ft)[:, None, None] + np.arange(ft)] = \
+            lin.W_fp[ch.pairs].transpose(0, 2, 1)
+        if gt:
+            W[:, :, n_loc - gt:] = lin.W_gp[ch.points].transpose(0, 2, 1)
+        T = np.matmul(V_inv[ch.points].transpose(0, 2, 1), W).reshape(-1, n_loc)
+        yield ch.cols, T.T @ W.reshape(-1, n_loc), T.T @ lin.g_p[ch.points].ravel()
+
+
+def _w_products(lin: Linearization, st: Structure):
+    """``(delta_c -> W^T delta_c (n_points, pt), y (n_points, pt) -> W y (n_c,))`` with ``W``'s frame
+    part a BSR matrix (one ``(ft, pt)`` block per (frame, point) pair)."""
+    lay = st.layout
+    nfft, n_p = lay.nfft, lay.n_points
+    W_bsr = st.bsr(lin.W_fp) if lay.n_frames else None
 
     def w_transpose_dot(delta_c):
         out = np.tensordot(lin.W_gp, delta_c[nfft:], axes=([1], [0]))
         if W_bsr is not None:
             out += (W_bsr.T @ delta_c[:nfft]).reshape(n_p, lay.pt)
         return out
+
+    def w_dot(y):
+        out = np.zeros(lay.n_c)
+        out[nfft:] = np.tensordot(lin.W_gp, y, axes=([0, 2], [0, 1]))
+        if W_bsr is not None:
+            out[:nfft] = W_bsr @ y.ravel()
+        return out
+    return w_transpose_dot, w_dot
+
+
+def _reduced_system(lin: Linearization, st: Structure, V_inv: np.ndarray, S: np.ndarray):
+    """Subtract ``W V^-1 W^T`` from the dense ``S`` in place; return ``W V^-1 g_p`` ``(n_c,)`` and a
+    function ``delta_c -> W^T delta_c`` ``(n_points, pt)`` for the back-substitution."""
+    lay = st.layout
+    nfft, n_c, n_p = lay.nfft, lay.n_c, lay.n_points
+    if st.w_form == "dense":
+        if lin.W_dense is None:                 # once per linearization, reused by rejected steps
+            lin.W_dense = dense_w(lin, st)
+        W = lin.W_dense                                                    # (n_p, pt, n_c)
+        T = np.matmul(V_inv.transpose(0, 2, 1), W).reshape(-1, n_c)       # rows of (W V^-1)^T
+        S -= T.T @ W.reshape(-1, n_c)
+        return T.T @ lin.g_p.ravel(), lambda delta_c: W @ delta_c
+    w_transpose_dot, _ = _w_products(lin, st)
+    extra = np.zeros(n_c)
+    if st.w_form == "chunks":
+        for cols, block, e in _chunk_products(lin, st, V_inv):
+            S[np.ix_(cols, cols)] -= block
+            extra[cols] += e
+        return extra, w_transpose_dot
+    S_fg, S_ff, extra = _bsr_products(lin, st, V_inv)
+    S[:nfft, :nfft] -= S_ff.toarray()
+    S[:nfft, nfft:] -= S_fg
+    S[nfft:, :nfft] -= S_fg.T
+    S[nfft:, nfft:] -= _globals_product(lin, V_inv)
     return extra, w_transpose_dot
+
+
+def _globals_product(lin: Linearization, V_inv: np.ndarray) -> np.ndarray:
+    """``W_gp V^-1 W_gp^T`` ``(gt, gt)``."""
+    return np.tensordot(np.matmul(lin.W_gp, V_inv), lin.W_gp, axes=([0, 2], [0, 2]))
+
+
+def _bsr_products(lin: Linearization, st: Structure, V_inv: np.ndarray):
+    """``W_fp V^-1 W_gp^T`` dense ``(nfft, gt)``, ``W_fp V^-1 W_fp^T`` sparse and ``W V^-1 g_p`` by
+    block-sparse products (for points that share few frames)."""
+    lay = st.layout
+    nfft, n_p = lay.nfft, lay.n_points
+    extra = np.zeros(lay.n_c)
+    extra[nfft:] = np.tensordot(np.matmul(lin.W_gp, V_inv), lin.g_p, axes=([0, 2], [0, 1]))
+    if not lay.n_frames:
+        return np.zeros((0, lay.gt)), sp.csr_matrix((0, 0)), extra
+    W_bsr = st.bsr(lin.W_fp)
+    T_bsr = st.bsr(np.matmul(lin.W_fp, V_inv[st.pair_point]))
+    S_fg = T_bsr @ lin.W_gp.transpose(0, 2, 1).reshape(n_p * lay.pt, lay.gt)
+    extra[:nfft] = T_bsr @ lin.g_p.ravel()
+    return S_fg, (T_bsr @ W_bsr.T).tocsr(), extra
+
+
+def _sparse_reduced_system(lin: Linearization, st: Structure, V_inv: np.ndarray | None, damp: np.ndarray):
+    """``S = U + diag(damp) - W V^-1 W^T`` as a sparse matrix, with ``W V^-1 g_p`` and the
+    back-substitution's ``delta_c -> W^T delta_c`` (as :func:`_reduced_system`)."""
+    lay = st.layout
+    nf, ft, gt, nfft, n_c = lay.n_frames, lay.ft, lay.gt, lay.nfft, lay.n_c
+    rows_ff = (np.arange(nf)[:, None, None] * ft + np.arange(ft)[None, :, None]).repeat(ft, 2)
+    fg_rows, fg_cols = np.repeat(np.arange(nfft), gt), np.tile(nfft + np.arange(gt), nfft)
+    g_rows, g_cols = np.repeat(nfft + np.arange(gt), gt), np.tile(nfft + np.arange(gt), gt)
+    rows = [rows_ff.ravel(), fg_rows, fg_cols, g_rows, np.arange(n_c)]
+    cols = [rows_ff.transpose(0, 2, 1).ravel(), fg_cols, fg_rows, g_cols, np.arange(n_c)]
+    vals = [lin.U_ff.ravel(), lin.U_fg.ravel(), lin.U_fg.ravel(), lin.U_gg.ravel(), damp]
+    extra, w_transpose_dot = np.zeros(n_c), None
+    if V_inv is not None and st.w_form == "dense":              # no frames: S is the globals' block
+        S = np.zeros((n_c, n_c))
+        extra, w_transpose_dot = _reduced_system(lin, st, V_inv, S)
+        r, c = np.nonzero(np.ones((n_c, n_c), bool))
+        rows, cols, vals = rows + [r], cols + [c], vals + [S.ravel()]
+    elif V_inv is not None:
+        w_transpose_dot, _ = _w_products(lin, st)
+        if st.w_form == "chunks":
+            for cc, block, e in _chunk_products(lin, st, V_inv):
+                rows.append(np.repeat(cc, cc.size))
+                cols.append(np.tile(cc, cc.size))
+                vals.append(-block.ravel())
+                extra[cc] += e
+        else:
+            S_fg, S_ff, extra = _bsr_products(lin, st, V_inv)
+            S_ff = S_ff.tocoo()
+            rows += [S_ff.row, fg_rows, fg_cols, g_rows]
+            cols += [S_ff.col, fg_cols, fg_rows, g_cols]
+            vals += [-S_ff.data, -S_fg.ravel(), -S_fg.ravel(), -_globals_product(lin, V_inv).ravel()]
+    S = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n_c, n_c)).tocsc()
+    return S, extra, w_transpose_dot
+
+
+def _frame_blocks(lin: Linearization, st: Structure, V_inv: np.ndarray) -> np.ndarray:
+    """``W_f V^-1 W_f^T`` per frame ``(n_frames, ft, ft)``: the frame blocks of ``W V^-1 W^T``
+    (pairs are sorted by frame; summed in runs of ``CHUNK`` pairs)."""
+    lay = st.layout
+    out = np.zeros((lay.n_frames, lay.ft, lay.ft))
+    for a in range(0, st.pair_frame.size, CHUNK):
+        W = lin.W_fp[a:a + CHUNK]
+        C = np.matmul(np.matmul(W, V_inv[st.pair_point[a:a + CHUNK]]), W.transpose(0, 2, 1))
+        frames, starts = np.unique(st.pair_frame[a:a + CHUNK], return_index=True)
+        out[frames] += np.add.reduceat(C, starts, axis=0)
+    return out
+
+
+def _iterative_delta_c(lin: Linearization, st: Structure, V_inv: np.ndarray | None, damp: np.ndarray,
+                       rhs: np.ndarray):
+    """Solve ``S delta_c = rhs`` by conjugate gradients without forming ``S`` (products
+    ``U x + damp x - W V^-1 W^T x``), block Jacobi preconditioned; inactive coordinates are
+    decoupled (identity rows). Returns ``(delta_c, w_transpose_dot)``; ``delta_c`` None when ``S``
+    is not positive definite."""
+    lay = st.layout
+    nf, ft, nfft = lay.n_frames, lay.ft, lay.nfft
+    mask = lay.c_mask
+    w_transpose_dot = w_dot = None
+    if V_inv is not None:
+        w_transpose_dot, w_dot = _w_products(lin, st)
+
+    def apply_S(x):
+        x = x * mask
+        out = damp * x
+        out[:nfft] += np.einsum("fab,fb->fa", lin.U_ff, x[:nfft].reshape(nf, ft)).ravel() + lin.U_fg @ x[nfft:]
+        out[nfft:] += lin.U_fg.T @ x[:nfft] + lin.U_gg @ x[nfft:]
+        if V_inv is not None:
+            out -= w_dot(np.matmul(V_inv, w_transpose_dot(x)[:, :, None])[:, :, 0])
+        return np.where(mask, out, x)
+
+    B_f = lin.U_ff + damp[:nfft].reshape(nf, ft)[:, :, None] * np.eye(ft)
+    B_g = lin.U_gg + np.diag(damp[nfft:])
+    if V_inv is not None:
+        if nf:
+            B_f -= _frame_blocks(lin, st, V_inv)
+        B_g -= _globals_product(lin, V_inv)
+    inactive = ~mask[:nfft].reshape(nf, ft)
+    f_idx, a_idx = np.nonzero(inactive)
+    B_f[f_idx, a_idx, :] = 0.0
+    B_f[f_idx, :, a_idx] = 0.0
+    B_f[f_idx, a_idx, a_idx] = 1.0
+    M_f = block_inverses(B_f)
+    M_g = block_inverses(B_g[None])
+    if M_f is None or M_g is None:
+        return None, w_transpose_dot
+    M_g = M_g[0]
+
+    def apply_M(r):
+        out = np.empty_like(r)
+        out[:nfft] = np.einsum("fab,fb->fa", M_f, r[:nfft].reshape(nf, ft)).ravel()
+        out[nfft:] = M_g @ r[nfft:]
+        return out
+
+    delta_c, iterations = pcg(apply_S, rhs * mask, apply_M, st.iterative_tolerance, st.max_linear_iterations)
+    st.linear_iterations.append(iterations)
+    return delta_c, w_transpose_dot
 
 
 def solve_step(lin: Linearization, st: Structure, D_p: np.ndarray, D_c: np.ndarray,
                mu: float) -> Step | None:
-    """Solve ``(J^T J + D / mu) delta = -J^T r`` by eliminating the points.
+    """Solve ``(J^T J + D / mu) delta = -J^T r`` by eliminating the points, the reduced system by
+    ``st.linear_solver``.
 
     Returns None when the reduced system is not positive definite or the step is not finite.
     """
     lay = st.layout
-    nfft = lay.nfft
     V_inv = None
     if lay.points_solved:
         Vd = lin.V.copy()
@@ -369,19 +658,32 @@ def solve_step(lin: Linearization, st: Structure, D_p: np.ndarray, D_c: np.ndarr
         idx = np.arange(lay.pt)
         Vd[:, idx, idx] = diag
         V_inv = np.linalg.inv(Vd)
-    S = lin.U.copy()
-    S[np.diag_indices_from(S)] += D_c / mu
-    extra, w_transpose_dot = (_reduced_system(lin, st, V_inv, S) if lay.points_solved
-                              else (np.zeros(lay.n_c), None))
-    rhs = -lin.g_c + extra
     act = lay.c_active
     delta_c = np.zeros(lay.n_c)
-    if act.size:
-        try:
-            factor = scipy.linalg.cho_factor(S[np.ix_(act, act)], check_finite=True)
-        except (np.linalg.LinAlgError, ValueError):
+    w_transpose_dot = None
+    if st.linear_solver == "iterative_schur":
+        _, w_dot = _w_products(lin, st) if lay.points_solved else (None, None)
+        extra = w_dot(np.matmul(V_inv, lin.g_p[:, :, None])[:, :, 0]) if lay.points_solved else 0.0
+        delta_c, w_transpose_dot = _iterative_delta_c(lin, st, V_inv, D_c / mu, -lin.g_c + extra)
+        if delta_c is None:
             return None
-        delta_c[act] = scipy.linalg.cho_solve(factor, rhs[act])
+    else:
+        if st.linear_solver == "sparse_schur":
+            S, extra, w_transpose_dot = _sparse_reduced_system(lin, st, V_inv, D_c / mu)
+            solve = solve_sparse
+            S = S[act][:, act] if act.size < lay.n_c else S
+        else:
+            S = lin.U.copy()
+            S[np.diag_indices_from(S)] += D_c / mu
+            extra, w_transpose_dot = (_reduced_system(lin, st, V_inv, S) if lay.points_solved
+                                      else (np.zeros(lay.n_c), None))
+            solve = solve_dense
+            S = S[np.ix_(act, act)]
+        if act.size:
+            solution = solve(S, (-lin.g_c + extra)[act])
+            if solution is None:
+                return None
+            delta_c[act] = solution
     delta_p = np.zeros((lay.n_points, lay.pt))
     if lay.points_solved:
         back = lin.g_p + w_transpose_dot(delta_c)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+from reconstruct.engine.linear import LINEAR_SOLVERS
 from reconstruct.engine.loss import LOSSES
 
 SOLVERS = ("schur", "ceres", "auto")
@@ -20,6 +21,18 @@ class SolveOptions:
     solver : {"schur", "ceres", "auto"}
         ``auto`` is ``schur``: it runs the same iterations as ``ceres`` and was faster at every size
         measured (bench/engine.py: 28x at 2k observations, 22x at 50k).
+    linear_solver : {"auto", "dense_schur", "sparse_schur", "iterative_schur"}
+        How ``schur`` solves the reduced (frames + globals) system (Ceres' names): dense Cholesky,
+        sparse Cholesky (SciPy's SuperLU, symmetric mode) or conjugate gradients with the block
+        Jacobi preconditioner; ``auto`` is dense up to 2000 active frame and global coordinates,
+        sparse beyond. The ``ceres`` solver ignores it.
+    cg_tolerance : float
+        ``iterative_schur`` stops when the residual of the reduced system is this fraction of its
+        right-hand side (1e-10 gives the dense step to about 1e-8; Ceres' inexact default 0.1
+        would change the iterates).
+    max_cg_iterations : int
+        ``iterative_schur`` takes at most this many conjugate-gradient steps per solve (Ceres'
+        ``max_linear_solver_iterations``), then the last iterate.
     max_iterations : int
         Ceres' ``max_num_iterations``, per robust round.
     function_tolerance : float
@@ -56,6 +69,9 @@ class SolveOptions:
     """
 
     solver: str = "auto"
+    linear_solver: str = "auto"
+    cg_tolerance: float = 1e-10
+    max_cg_iterations: int = 500
     max_iterations: int = 50
     function_tolerance: float = 1e-6
     gradient_tolerance: float = 1e-10
@@ -80,9 +96,11 @@ class SolveOptions:
         """Raise ``ValueError`` naming the first option that is out of range."""
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {self.linear_solver!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-        for name in ("max_iterations", "max_consecutive_invalid_steps"):
+        for name in ("max_iterations", "max_consecutive_invalid_steps", "max_cg_iterations"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
@@ -94,7 +112,7 @@ class SolveOptions:
             if not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         for name in ("initial_trust_radius", "max_trust_radius", "min_trust_radius", "min_diagonal",
-                     "max_diagonal", "loss_scale"):
+                     "max_diagonal", "loss_scale", "cg_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 < v < float("inf")):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")

@@ -21,6 +21,7 @@ import numpy as np
 from reconstruct.engine.checks import check_evaluation
 from reconstruct.engine.history import Recorder
 from reconstruct.engine.layout import Layout
+from reconstruct.engine.linear import resolve
 from reconstruct.engine.normal import (Structure, damping, gradient, jacobi_scale, linearize,
                                        robust_cost, solve_step)
 from reconstruct.engine.options import SolveOptions
@@ -48,7 +49,19 @@ def run_schur(problem: LeastSquaresProblem, x0: Params, options: SolveOptions, u
               recorder: Recorder) -> tuple[Params, str, str]:
     """Minimize from ``x0`` over the observations ``used``; returns (params, status, message)."""
     layout = Layout(problem)
-    st = Structure(layout, problem.ipoint, problem.iframe, used)
+    st = Structure(layout, problem.ipoint, problem.iframe, used,
+                   linear_solver=resolve(options.linear_solver, layout.c_active.size),
+                   iterative_tolerance=options.cg_tolerance, max_linear_iterations=options.max_cg_iterations)
+    try:
+        return _minimize(problem, x0, options, used, recorder, layout, st)
+    finally:
+        if st.linear_iterations:
+            recorder.stats["cg_solves"] = recorder.stats.get("cg_solves", 0) + len(st.linear_iterations)
+            recorder.stats["cg_iterations"] = (recorder.stats.get("cg_iterations", 0)
+                                               + int(sum(st.linear_iterations)))
+
+
+def _minimize(problem, x0, options, used, recorder, layout, st):
     loss, a = options.loss, options.loss_scale
     x = x0.copy()
     ev = problem.evaluate(x, jacobians=True)
