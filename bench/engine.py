@@ -132,6 +132,80 @@ def _scipy(model, x0) -> dict:
             "cost": float(out.cost), "stats": {}}
 
 
+# -- a long sequence: several turns at several camera heights ----------------------------------------
+
+#: frames per turn (3 degrees apart), camera heights (one per turn, cycling), and each point's
+#: window: seen in ``SEQ_WINDOW`` consecutive frames of one turn and at the same angles in the next
+SEQ_PER_TURN, SEQ_HEIGHTS, SEQ_WINDOW, SEQ_NEW_POINTS = 120, 6, 10, 6
+
+
+def make_sequence(n_frames: int, seed: int = 0):
+    """Free-motion (rigid) sfm sequence of ``n_frames`` frames: turns of ``SEQ_PER_TURN`` frames,
+    the camera 10 degrees higher each turn (cycling over ``SEQ_HEIGHTS``); ``SEQ_NEW_POINTS`` points
+    start at every frame, each seen in ``SEQ_WINDOW`` frames of its turn and of the next, so turns are
+    tied together. 0.5 px noise; the start is the truth with 1-unit point and 0.3-degree, 0.5-unit
+    pose errors. ``6 (n_frames - 1) - 1`` active pose coordinates. Returns (model, start)."""
+    from reconstruct.rotations import quat_from_rotvec, quat_multiply
+
+    rng = np.random.default_rng(seed)
+    j = np.arange(n_frames)
+    turn, step = j // SEQ_PER_TURN, j % SEQ_PER_TURN
+    theta = np.radians(360.0 / SEQ_PER_TURN) * step
+    height = np.radians(10.0) * (turn % SEQ_HEIGHTS)
+    Rz = np.zeros((n_frames, 3, 3))
+    Rz[:, 0, 0] = Rz[:, 1, 1] = np.cos(theta)
+    Rz[:, 0, 1], Rz[:, 1, 0] = -np.sin(theta), np.sin(theta)
+    Rz[:, 2, 2] = 1.0
+    Rx = np.zeros((n_frames, 3, 3))
+    Rx[:, 0, 0] = 1.0
+    Rx[:, 1, 1] = Rx[:, 2, 2] = np.cos(height)
+    Rx[:, 1, 2], Rx[:, 2, 1] = -np.sin(height), np.sin(height)
+    q_j = quat_from_matrix(Rx @ Rz)
+    t_j = np.zeros((n_frames, 3))
+    starts = np.repeat(j, SEQ_NEW_POINTS)
+    n_points = starts.size
+    offsets = np.arange(SEQ_WINDOW)
+    same = (starts // SEQ_PER_TURN)[:, None] * SEQ_PER_TURN + (starts[:, None] + offsets) % SEQ_PER_TURN
+    frames = np.concatenate([same, same + SEQ_PER_TURN], axis=1)
+    ipoint = np.repeat(np.arange(n_points), frames.shape[1])
+    iframe = frames.ravel()
+    keep = iframe < n_frames
+    ipoint, iframe = ipoint[keep], iframe[keep]
+    tilt = np.radians(135.0)
+    R_cam_table = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    kw = dict(n_points=n_points, n_frames=n_frames, motion="rigid")
+    blank = TurntableModel(ipoint, iframe, np.zeros((ipoint.size, 2)), **kw)
+    truth = blank.initial_params(rng.uniform(-50.0, 50.0, (n_points, 3)), q_j=q_j, t_j=t_j,
+                                 q_cam_table=quat_from_matrix(R_cam_table), t=[0.0, 0.0, 400.0],
+                                 f=800.0, pp=[320.0, 240.0])
+    uv = blank.project(truth) + rng.normal(0.0, 0.5, (ipoint.size, 2))
+    plain = TurntableModel(ipoint, iframe, uv, sigma_px=0.5, **kw)
+    pa, fa, ga = recommended_masks(plain, "sfm", truth)
+    model = TurntableModel(ipoint, iframe, uv, sigma_px=0.5, point_active=pa, frame_active=fa,
+                           global_active=ga, **kw)
+    x0 = truth.copy()
+    x0.points[pa] += rng.normal(0.0, 1.0, int(pa.sum()))
+    q_sl, t_sl = model.block("q_j")[1], model.block("t_j")[1]
+    turn_err = quat_from_rotvec(np.radians(0.3) * rng.standard_normal((n_frames, 3)))
+    x0.frames[1:, q_sl] = quat_multiply(turn_err, x0.frames[:, q_sl])[1:]
+    x0.frames[1:, t_sl] += np.where(fa[1:, t_sl], rng.normal(0.0, 0.5, (n_frames - 1, 3)), 0.0)
+    return model, x0
+
+
+def _sequence_run(linear_solver: str, n_frames: int) -> dict:
+    model, x0 = make_sequence(n_frames)
+    opts = SolveOptions(solver="schur", linear_solver=linear_solver, max_iterations=ITERATIONS["schur"],
+                        reject_sigma=None, function_tolerance=0.0, gradient_tolerance=0.0,
+                        parameter_tolerance=0.0)
+    t, c = time.perf_counter(), time.process_time()
+    res = solve(model, x0, opts)
+    lay = Layout(model)
+    return {"wall": time.perf_counter() - t, "seconds": time.process_time() - c, "iterations": res.iterations,
+            "cost0": res.initial_cost, "cost": res.cost, "stats": res.stats, "n_frames": n_frames,
+            "n_pose": int(lay.c_active.size), "n_obs": model.n_observations, "n_points": model.n_points,
+            "x": np.concatenate([res.params.frames.ravel(), res.params.points.ravel()])}
+
+
 # -- the pycolmap comparison -------------------------------------------------------------------------
 
 COLMAP_SIZES = (2_400, 48_000, 240_000, 1_000_000)

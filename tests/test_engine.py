@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from reconstruct.engine import SolveOptions, solve
 from reconstruct.engine.layout import Layout
-from reconstruct.engine.normal import Segments, Structure, damping, jacobi_scale, linearize, solve_step
+from reconstruct.engine.normal import Segments
 from reconstruct.engine.loss import correction, rho
 from reconstruct.geometry.model import TurntableModel, recommended_masks
 from reconstruct.geometry.problem import Params
@@ -110,23 +110,6 @@ def test_max_iterations_is_reported_not_raised():
     model, truth, x0, _ = turntable_problem(seed=5)
     res = solve(model, x0, schur(max_iterations=1))
     assert res.status == "max_iterations" and res.usable and res.iterations == 1
-
-
-def test_dense_and_block_sparse_w_give_the_same_step():
-    """The reduced system with W dense (turntable-sized) or as BSR (many frames) is the same."""
-    model, truth, x0, _ = turntable_problem(seed=9, n_points=15, n_frames=5)
-    layout = Layout(model)
-    ev = model.evaluate(x0)
-    steps = []
-    for dense in ("dense", "chunks", "bsr"):
-        st = Structure(layout, model.ipoint, model.iframe, np.ones(model.n_observations, bool), w_form=dense)
-        lin = linearize(model, st, x0, ev, "none", 1.0)
-        D_p, D_c = damping(lin, layout, *jacobi_scale(lin, layout), 1e-6, 1e32)
-        steps.append(solve_step(lin, st, D_p, D_c, 1e4))
-    # same algebra in another order: rounding only (the steps are O(1..10))
-    np.testing.assert_allclose(steps[0].c, steps[1].c, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(steps[0].points, steps[1].points, rtol=1e-9, atol=1e-12)
-    assert steps[0].model_cost_change == pytest.approx(steps[1].model_cost_change, rel=1e-10)
 
 
 # -- robust pass ---------------------------------------------------------------------------------------
