@@ -318,24 +318,33 @@ def _schur_bal_run(folder: Path) -> dict:
             "cost0": res.initial_cost, "cost": res.cost, "stats": {}}
 
 
-def run_one(solver: str, n_obs: int) -> dict:
-    model, x0 = make_problem(n_obs)
-    out = _scipy(model, x0) if solver == "scipy" else _engine(solver, model, x0)
-    out.update(solver=solver, n_obs=model.n_observations, n_points=model.n_points,
-               peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+def run_one(solver: str, n: int, folder: str | None = None) -> dict:
+    """One timed solve: ``schur``/``ceres``/``scipy`` on the turntable bench problem of ``n``
+    observations, ``colmap``/``schur-bal`` on the pycolmap dataset in ``folder``, or
+    ``sequence-LINEAR_SOLVER`` on the sequence of ``n`` frames."""
+    if solver in ("colmap", "schur-bal"):
+        out = _colmap_run(Path(folder)) if solver == "colmap" else _schur_bal_run(Path(folder))
+    elif solver.startswith("sequence-"):
+        out = _sequence_run(solver[len("sequence-"):], n)
+        out.pop("x")
+    else:
+        model, x0 = make_problem(n)
+        out = _scipy(model, x0) if solver == "scipy" else _engine(solver, model, x0)
+        out.update(n_obs=model.n_observations, n_points=model.n_points)
+    out.update(solver=solver, peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     return out
 
 
-def run_isolated(solver: str, n_obs: int) -> dict:
+def run_isolated(solver: str, n: int, folder: Path | None = None) -> dict:
     """One run in a fresh process (so that its peak resident memory is its own)."""
-    proc = subprocess.run([sys.executable, __file__, "--one", solver, str(n_obs)], capture_output=True,
-                          text=True)
+    cmd = [sys.executable, __file__, "--one", solver, str(n)] + ([str(folder)] if folder else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise RuntimeError(f"{solver} at {n_obs}: {proc.stderr.strip().splitlines()[-1:]}")
+        raise RuntimeError(f"{solver} at {n}: {proc.stderr.strip().splitlines()[-1:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def run_interleaved(solvers: list[str], n_obs: int, repeats: int) -> dict[str, dict]:
+def run_interleaved(solvers: list[str], n: int, repeats: int, folder: Path | None = None) -> dict[str, dict]:
     """Best (least CPU time) of ``repeats`` runs per solver, the solvers taking turns: on a shared
     machine the minimum is the least disturbed measurement, and turns expose every solver to the
     same spells of load (three runs of one solver, then three of the other, once gave ratios
@@ -343,12 +352,16 @@ def run_interleaved(solvers: list[str], n_obs: int, repeats: int) -> dict[str, d
     best = {}
     for _ in range(repeats):
         for solver in solvers:
-            r = run_isolated(solver, n_obs)
+            r = run_isolated(solver, n, folder)
             if solver not in best or r["seconds"] < best[solver]["seconds"]:
                 best[solver] = r
     for r in best.values():
         r["repeats"] = repeats
     return best
+
+
+def per_it(r: dict, key: str = "seconds") -> float:
+    return r[key] / max(r["iterations"], 1)
 
 
 def table(rows: list[dict]) -> str:
@@ -358,12 +371,9 @@ def table(rows: list[dict]) -> str:
              "scipy / schur | ceres / schur | peak MB schur / ceres / scipy | cost left, schur / scipy |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
 
-    def per_it(r):
-        return r["seconds"] / max(r["iterations"], 1) if r else None
-
     for n in sizes:
         s, c, q = by.get(("schur", n)), by.get(("ceres", n)), by.get(("scipy", n))
-        ts, tc, tq = per_it(s), per_it(c), per_it(q)
+        ts, tc, tq = (per_it(r) if r else None for r in (s, c, q))
         fmt = lambda v: f"{v:.3g}" if v is not None else "skipped"
         ratio = lambda a, b: f"{a / b:.2f}" if a is not None and b is not None else "-"
         mem = " / ".join(f"{r['peak_mb']:.0f}" if r else "-" for r in (s, c, q))
@@ -372,6 +382,87 @@ def table(rows: list[dict]) -> str:
                      f"{ratio(tq, ts)} | {ratio(tc, ts)} | {mem} | "
                      f"{s['cost'] / s['cost0']:.3f} / {q['cost'] / q['cost0']:.3f} |" if q else "- |")
     return "\n".join(lines)
+
+
+def colmap_table(rows: list[tuple[dict, dict]]) -> str:
+    lines = ["| observations | points | schur CPU s/it | pycolmap CPU s/it | **ratio CPU** | schur wall s/it | "
+             "pycolmap wall s/it | ratio wall | peak MB schur / pycolmap | **ratio memory** | "
+             "iterations schur / pycolmap | final cost, schur / pycolmap - 1 |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for s, c in rows:
+        lines.append(f"| {s['n_obs']:,} | {s['n_points']:,} | {per_it(s):.4g} | {per_it(c):.4g} | "
+                     f"**{per_it(s) / per_it(c):.2f}** | {per_it(s, 'wall'):.4g} | {per_it(c, 'wall'):.4g} | "
+                     f"{per_it(s, 'wall') / per_it(c, 'wall'):.2f} | {s['peak_mb']:.0f} / {c['peak_mb']:.0f} | "
+                     f"**{s['peak_mb'] / c['peak_mb']:.2f}** | {s['iterations']} / {c['iterations']} | "
+                     f"{s['cost'] / c['cost'] - 1:.1e} |")
+    return "\n".join(lines)
+
+
+def sequence_table(rows: list[dict]) -> str:
+    lines = ["| frames | active pose coordinates | observations | linear solver | CPU s/it | wall s/it | "
+             "peak MB | CG iterations per solve | final cost |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        cg = r["stats"].get("cg_iterations")
+        cg = f"{cg / r['stats']['cg_solves']:.0f}" if cg else "-"
+        lines.append(f"| {r['n_frames']:,} | {r['n_pose']:,} | {r['n_obs']:,} | "
+                     f"{r['solver'][len('sequence-'):]} | {per_it(r):.3g} | {per_it(r, 'wall'):.3g} | "
+                     f"{r['peak_mb']:.0f} | {cg} | {r['cost']:.10g} |")
+    return "\n".join(lines)
+
+
+def colmap_rows(sizes: list[int], repeats: int) -> list[tuple[dict, dict]] | None:
+    """pycolmap against ``schur`` on pycolmap's synthetic data, written as BAL, at each size (the
+    data made once per size, the solvers taking turns); None where pycolmap is not installed."""
+    try:
+        import pycolmap  # noqa: F401
+    except ImportError:
+        print("bench/engine.py: pycolmap is not installed (pip install '.[bench]'): the comparison "
+              "with pycolmap is skipped", file=sys.stderr)
+        return None
+    rows = []
+    for n in sizes:
+        with tempfile.TemporaryDirectory(prefix="bench-colmap-") as tmp:
+            folder = Path(tmp)
+            rec = colmap_dataset(n)
+            rec.write_binary(str(folder))
+            write_bal(rec, folder / "problem.bal")
+            del rec
+            best = run_interleaved(["schur-bal", "colmap"], n, repeats if n < 1_000_000 else 2, folder)
+        s, c = best["schur-bal"], best["colmap"]
+        rows.append((s, c))
+        print(f"colmap N={s['n_obs']:>9,} schur {per_it(s):.4f} / pycolmap {per_it(c):.4f} CPU s/it = "
+              f"{per_it(s) / per_it(c):.2f}x (wall {per_it(s, 'wall'):.4f} / {per_it(c, 'wall'):.4f}), "
+              f"peak {s['peak_mb']:.0f} / {c['peak_mb']:.0f} MB, cost {s['cost']:.10g} / {c['cost']:.10g}",
+              flush=True)
+    return rows
+
+
+def sequence_rows(frames: list[int]) -> list[dict]:
+    """The long sequence with each linear solver (dense only while ``S`` fits: 1000 frames = 48 MB)."""
+    rows = []
+    for n in frames:
+        for linear_solver in (["dense_schur"] if n <= 1000 else []) + ["sparse_schur", "iterative_schur"]:
+            r = run_isolated(f"sequence-{linear_solver}", n)
+            rows.append(r)
+            print(f"sequence {n} frames {linear_solver:16s} {per_it(r):.3f} CPU s/it (wall {per_it(r, 'wall'):.3f}), "
+                  f"peak {r['peak_mb']:.0f} MB, cost {r['cost0']:.6g} -> {r['cost']:.10g} {r['stats']}", flush=True)
+    return rows
+
+
+def turntable_rows(sizes: list[int], repeats: int) -> list[dict]:
+    rows = []
+    for n in sizes:
+        solvers = [s for s in ("schur", "ceres", "scipy") if s != "ceres" or n <= CERES_MAX]
+        best = run_interleaved(solvers, n, repeats if n < 1_000_000 else 1)
+        for solver in solvers:
+            r = best[solver]
+            r["n_target"] = n
+            rows.append(r)
+            print(f"{solver:6s} N={r['n_obs']:>9,} {per_it(r):8.3f} CPU s/it (wall {per_it(r, 'wall'):.3f}) "
+                  f"({r['iterations']} it, cost {r['cost0']:.4g} -> {r['cost']:.4g}, peak {r['peak_mb']:.0f} MB) "
+                  f"{r['stats'] or ''}", flush=True)
+    return rows
 
 
 def write_section(text: str) -> None:
@@ -391,45 +482,69 @@ def write_section(text: str) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="turntable bench sizes")
+    ap.add_argument("--colmap-sizes", type=int, nargs="+", default=list(COLMAP_SIZES))
+    ap.add_argument("--sequence-frames", type=int, nargs="+", default=[600, 5000])
+    ap.add_argument("--only", choices=("colmap", "turntable", "sequence"), nargs="+",
+                    help="run only these parts (then docs/benchmarks.md is not written)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not update docs/benchmarks.md")
     ap.add_argument("--repeats", type=int, default=5, help="runs per (solver, size) below 1M, best kept")
-    ap.add_argument("--one", nargs=2, metavar=("SOLVER", "N"), help=argparse.SUPPRESS)
+    ap.add_argument("--one", nargs="+", metavar="ARG", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
-        print(json.dumps(run_one(args.one[0], int(args.one[1]))))
+        print(json.dumps(run_one(args.one[0], int(args.one[1]), *args.one[2:])))
         return 0
-    rows = []
-    for n in args.sizes:
-        solvers = [s for s in ("schur", "ceres", "scipy") if s != "ceres" or n <= CERES_MAX]
-        try:
-            best = run_interleaved(solvers, n, args.repeats if n < 1_000_000 else 1)
-        except RuntimeError as err:
-            print(f"bench/engine.py: {err}", file=sys.stderr)
-            return 1
-        for solver in solvers:
-            r = best[solver]
-            r["n_target"] = n
-            rows.append(r)
-            print(f"{solver:6s} N={r['n_obs']:>9,} {r['seconds'] / max(r['iterations'], 1):8.3f} CPU s/it "
-                  f"(wall {r['wall'] / max(r['iterations'], 1):.3f}) "
-                  f"({r['iterations']} it, cost {r['cost0']:.4g} -> {r['cost']:.4g}, peak {r['peak_mb']:.0f} MB) "
-                  f"{r['stats'] or ''}", flush=True)
-    text = table(rows)
-    print(text)
-    if not args.no_write:
-        load = os.getloadavg()[0]
-        write_section(f"{HEADING}\n\nWritten by `bench/engine.py` ({time.strftime('%Y-%m-%d %H:%M')}, "
-                      f"2 cores shared, load average {load:.1f} at the end, BLAS single-threaded; CPU "
-                      "seconds of the process, which on a quiet machine equal wall seconds). Synthetic "
-                      f"turntable sfm: 36 frames, each point in 18 of them; {ITERATIONS['schur']} schur / "
-                      f"{ITERATIONS['ceres']} ceres / {ITERATIONS['scipy']} SciPy iterations from a perturbed "
-                      "start; SciPy is `least_squares(method='trf', x_scale='jac')` with an explicit sparse "
-                      "Jacobian (lsmr), per Jacobian evaluation. "
-                      f"Best of {args.repeats} runs below 1M observations (one at 1M), the solvers taking turns. Peak MB is the "
-                      "process's maximum resident set (problem + solver). 'Cost left' is final / initial cost after the iterations "
-                      "timed: SciPy's inexact (lsmr) steps are cheaper but make far less progress per "
-                      "iteration (schur reaches the noise floor, about N, in 3-5).\n\n" + text + "\n")
+    parts = set(args.only or ("colmap", "turntable", "sequence"))
+    start_load, started = os.getloadavg()[0], time.strftime("%Y-%m-%d %H:%M")
+    try:
+        colmap = colmap_rows(args.colmap_sizes, min(args.repeats, 3)) if "colmap" in parts else None
+        turntable = turntable_rows(args.sizes, args.repeats) if "turntable" in parts else None
+        sequence = sequence_rows(args.sequence_frames) if "sequence" in parts else None
+    except RuntimeError as err:
+        print(f"bench/engine.py: {err}", file=sys.stderr)
+        return 1
+    for rows, fmt in ((colmap, colmap_table), (turntable, table), (sequence, sequence_table)):
+        if rows:
+            print(fmt(rows))
+    if args.no_write or args.only:
+        return 0
+    load = f"load average {start_load:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (`uptime`)"
+    colmap_text = (colmap_table(colmap) if colmap else
+                   "Skipped: pycolmap is not installed (`pip install '.[bench]'`).")
+    write_section(
+        f"{HEADING}\n\nWritten by `bench/engine.py` (started {started} UTC, ended "
+        f"{time.strftime('%H:%M')}; 2 cores shared by about 8 engineers, {load}; BLAS single-threaded). "
+        "CPU seconds are the process's (`time.process_time`), which on a quiet machine equal wall "
+        "seconds; under this load wall times are several times longer and noisy, so the ratios to "
+        "read are the CPU ones. Each run is its own process (peak MB is its maximum resident set: "
+        "problem + solver).\n\n"
+        "### Against pycolmap (C++ Ceres)\n\n"
+        f"pycolmap's synthetic dataset ({COLMAP_FRAMES} images of one SIMPLE_PINHOLE camera, every "
+        "point seen in all of them; 0.5 px image noise, poses and points perturbed), written as a BAL "
+        "file and solved by `reconstruct.bal` + `schur` with intrinsics fixed and the first two "
+        "cameras fixed (the gauge), and by pycolmap 4.2.1's bundle adjuster on the same model with "
+        "the same gauge (Ceres SPARSE_SCHUR, 1 thread); "
+        f"{COLMAP_ITERATIONS} LM iterations each, tolerances 0. Best of 3 turns below 1M "
+        "observations, of 2 at 1M. Ratio = schur / pycolmap (below 1: schur faster). The engine "
+        "follows Ceres step for step: the final costs agree to rounding.\n\n"
+        f"{colmap_text}\n\n"
+        "### Turntable sfm, against SciPy and the ceres adapter\n\n"
+        "Synthetic turntable sfm: 36 frames, each point in 18 of them; "
+        f"{ITERATIONS['schur']} schur / {ITERATIONS['ceres']} ceres / {ITERATIONS['scipy']} SciPy "
+        "iterations from a perturbed start; SciPy is `least_squares(method='trf', x_scale='jac')` "
+        "with an explicit sparse Jacobian (lsmr), per Jacobian evaluation. "
+        f"Best of {args.repeats} runs below 1M observations (one at 1M), the solvers taking turns. "
+        "'Cost left' is final / initial cost after the iterations timed: SciPy's inexact (lsmr) "
+        "steps are cheaper but make far less progress per iteration (schur reaches the noise floor, "
+        f"about N, in 3-5).\n\n{table(turntable)}\n\n"
+        "### A long sequence: the sparse and iterative reduced solvers\n\n"
+        f"Free-motion (rigid) sfm: turns of {SEQ_PER_TURN} frames at {SEQ_HEIGHTS} camera heights "
+        f"(cycling), each point seen in {SEQ_WINDOW} frames of its turn and of the next; "
+        f"{ITERATIONS['schur']} iterations, one run each. `dense_schur` runs only up to 1,000 frames "
+        f"(its reduced matrix at {max(r['n_frames'] for r in sequence):,} frames: "
+        f"{8e-9 * max(r['n_pose'] for r in sequence) ** 2:.1f} GB); where it runs the three agree "
+        "(final costs).\n\n"
+        f"{sequence_table(sequence)}\n")
     return 0
 
 
