@@ -145,7 +145,7 @@ def make_sequence(n_frames: int, seed: int = 0):
     start at every frame, each seen in ``SEQ_WINDOW`` frames of its turn and of the next, so turns are
     tied together. 0.5 px noise; the start is the truth with 1-unit point and 0.3-degree, 0.5-unit
     pose errors. ``6 (n_frames - 1) - 1`` active pose coordinates. Returns (model, start)."""
-    from reconstruct.rotations import quat_from_rotvec, quat_multiply
+    from reconstruct.geometry.rotations import quat_from_rotvec, quat_multiply
 
     rng = np.random.default_rng(seed)
     j = np.arange(n_frames)
@@ -297,7 +297,7 @@ def _colmap_run(folder: Path) -> dict:
 def bal_gauge_problem(path: Path):
     """The BAL file as the engine solves it against pycolmap: intrinsics fixed, the first two
     cameras fixed (pycolmap's gauge), points free."""
-    from reconstruct.bal import BALProblem, read_bal
+    from reconstruct.engine.bal import BALProblem, read_bal
 
     problem, x0 = read_bal(path)
     active = np.ones((problem.n_frames, 9), bool)

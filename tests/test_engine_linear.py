@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reconstruct.bal import BALProblem, read_bal
+from reconstruct.engine.bal import BALProblem, read_bal
 from reconstruct.engine import SolveOptions, solve
 from reconstruct.engine.layout import Layout
 from reconstruct.engine.linear import pcg, resolve, solve_sparse
 from reconstruct.engine.normal import Structure, damping, jacobi_scale, linearize, point_chunks, solve_step
-from reconstruct.nist import MODELS, NISTProblem, read_nist
+from reconstruct.engine.nist import MODELS, NISTProblem, read_nist
 from test_engine_ceres import small_problem
 
 REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
