@@ -47,6 +47,7 @@ test: venv browser
 	$(PY) -m pytest -q
 
 bench: venv
+	$(PY) -m pip install --quiet -e '.[bench]' || echo "could not install pycolmap: its comparison will skip"
 	$(PY) bench/engine.py
 
 clean:

@@ -226,7 +226,7 @@ def test_robust_sigma_uses_the_chi_median():
         assert abs(robust_sigma(norms, k) - 2.5) < 1e-12  # closed form vs scipy.stats: rounding only
 
 
-@pytest.mark.parametrize("order", ["sorted", "shuffled", "empty"])
+@pytest.mark.parametrize("order", ["sorted", "shuffled", "empty", "permutation"])
 def test_segment_sums_by_reduceat_equal_the_direct_sums(order):
     rng = np.random.default_rng(3)
     n = 12
@@ -236,10 +236,13 @@ def test_segment_sums_by_reduceat_equal_the_direct_sums(order):
         index = rng.permutation(index)
     elif order == "empty":
         index = index[:0]
+    elif order == "permutation":                             # every item observed once
+        index = rng.permutation(n)
     M = rng.normal(size=(5, index.size))
     expected = np.zeros((n, 5))
     np.add.at(expected, index, M.T)
     seg = Segments(index, n)
-    assert seg.is_sorted == (order != "shuffled")
+    assert seg.is_sorted == (order not in ("shuffled", "permutation"))
+    assert (seg.order is not None) == (order == "permutation")
     # 1e-12: the same sums in another order, rounding only
     np.testing.assert_allclose(seg.sums(M), expected, atol=1e-12)

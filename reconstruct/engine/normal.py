@@ -41,7 +41,8 @@ class Segments:
     """The grouping of observations by an item index (point, frame or pair) for per-item sums.
 
     When the index is sorted (observations stored item by item, as tracks usually are) the sums
-    are one ``np.add.reduceat`` over all rows, about 3x faster than :func:`segment_sums`.
+    are one ``np.add.reduceat`` over all rows, about 3x faster than :func:`segment_sums`; when it
+    is a permutation (each (frame, point) pair observed once, the usual case) they are one gather.
     """
 
     index: np.ndarray
@@ -49,13 +50,18 @@ class Segments:
 
     def __post_init__(self):
         self.is_sorted = bool(np.all(self.index[1:] >= self.index[:-1]))
+        counts = np.bincount(self.index, minlength=self.n)
+        self.order = None
+        if not self.is_sorted and self.index.size == self.n and np.all(counts == 1):
+            self.order = np.argsort(self.index)                # item i is observation order[i]
         if self.is_sorted:
-            counts = np.bincount(self.index, minlength=self.n)
             self.present = np.flatnonzero(counts)              # items with observations
             self.starts = (np.cumsum(counts) - counts)[self.present]
 
     def sums(self, M: np.ndarray) -> np.ndarray:
         """``M (m, N)`` -> ``(n, m)`` per-item sums, as :func:`segment_sums`."""
+        if self.order is not None:
+            return M[:, self.order].T
         if not self.is_sorted:
             return segment_sums(self.index, M, self.n)
         out = np.zeros((self.n, M.shape[0]))
@@ -100,8 +106,8 @@ class PointChunk:
 def point_chunks(pair_point: np.ndarray, pair_frame: np.ndarray, layout: Layout) -> tuple[list, float]:
     """Chunks of points that see mostly the same frames, and the waste of their dense products.
 
-    Points are ordered by the first frame they are seen in and cut where that frame moves by half
-    the median track length (frames per point), and into pieces of at most
+    Points are ordered by the first frame they are seen in and cut where that frame moves by a
+    quarter of the median track length (frames per point), and into pieces of at most
     ``CHUNK_W_MAX_ENTRIES`` dense entries. Every point seen in every frame (pycolmap's synthetic
     data): one chunk per ``CHUNK_W_MAX_ENTRIES``; a turntable sequence: chunks along the sequence.
 
@@ -115,7 +121,7 @@ def point_chunks(pair_point: np.ndarray, pair_frame: np.ndarray, layout: Layout)
     track = np.bincount(pair_point, minlength=lay.n_points)
     seen, first_pair = np.unique(pair_point, return_index=True)       # pairs are sorted by frame
     first = pair_frame[first_pair]
-    span = max(1, int(np.median(track[seen])) // 2)
+    span = max(1, int(np.median(track[seen])) // 4)
     order = np.lexsort((seen, first))
     points, key = seen[order], first[order] // span
     width = (int(np.median(track[seen])) + span) * ft + gt
