@@ -291,7 +291,8 @@ def _colmap_run(folder: Path) -> dict:
     summary = pycolmap.create_default_bundle_adjuster(opts, config, rec).solve().ceres_summary
     wall, seconds = time.perf_counter() - t, time.process_time() - c
     return {"wall": wall, "seconds": seconds, "cost0": summary.initial_cost, "cost": summary.final_cost,
-            "iterations": summary.num_successful_steps + summary.num_unsuccessful_steps, "stats": {}}
+            "iterations": summary.num_successful_steps + summary.num_unsuccessful_steps, "stats": {},
+            "n_obs": rec.compute_num_observations(), "n_points": rec.num_points3D()}
 
 
 def bal_gauge_problem(path: Path):
@@ -315,7 +316,8 @@ def _schur_bal_run(folder: Path) -> dict:
     t, c = time.perf_counter(), time.process_time()
     res = solve(problem, x0, opts)
     return {"wall": time.perf_counter() - t, "seconds": time.process_time() - c, "iterations": res.iterations,
-            "cost0": res.initial_cost, "cost": res.cost, "stats": {}}
+            "cost0": res.initial_cost, "cost": res.cost, "stats": {}, "n_obs": problem.n_observations,
+            "n_points": problem.n_points}
 
 
 def run_one(solver: str, n: int, folder: str | None = None) -> dict:

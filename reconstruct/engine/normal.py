@@ -7,8 +7,10 @@ The tangent parameter vector is ordered points, then frames, then globals, so
                                       U = [[U_ff, U_fg], [U_gf, U_gg]]   (U_ff block diagonal)
 
 Points are eliminated per point with batched ``pt x pt`` inverses; the reduced system
-``S = U - W V^-1 W^T`` over frames and globals is formed with sparse products and solved with a dense
-Cholesky factorization. Rows of inactive components are removed from the reduced system
+``S = U - W V^-1 W^T`` over frames and globals is formed with dense products (``W`` dense, or per
+chunk of points over the frames they see) or block-sparse ones, and solved by one of the solvers of
+:mod:`reconstruct.engine.linear` (dense or sparse Cholesky, or conjugate gradients on ``S``'s
+products without forming it). Rows of inactive components are removed from the reduced system
 (compression); inactive point components keep a zero row and column in ``V_i`` and get a unit
 diagonal, so their step is exactly zero.
 """
@@ -212,10 +214,6 @@ class Structure:
             self.chunks, _ = point_chunks(self.pair_point, self.pair_frame, lay)
         if self.w_form == "dense" and self.linear_solver != "dense_schur":
             self.w_form = "bsr" if with_pairs else "dense"
-
-    @property
-    def dense_w(self) -> bool:
-        return self.w_form == "dense"
 
     def buffer(self, name: str, shape: tuple, zeros: bool = False) -> np.ndarray:
         """A work array kept for the whole solve (fresh 100-MB arrays every iteration cost page
