@@ -460,11 +460,11 @@ def opencv_same_model(obs: GridObservations, model: str, frames=None):
 def _halves_row(label, js):
     cv = js.get("cross_validation") or {}
     if cv.get("status") != "ok":
-        return [label, cv.get("status", "–")] + ["–"] * 5
+        return [label, cv.get("status", "–")] + ["–"] * 6
     worst = cv["worst"]
     focal = next(n for n in ("fx", "f", "f_px") if n in cv["params"])
     w = cv["params"][focal]
-    return [label, fmt(cv["rms_z"], 2), f"{worst} ({cv['params'][worst]['z']:+.1f})",
+    return [label, fmt(cv["ratio"], 2), fmt(cv["p_value"], 2), f"{worst} ({cv['params'][worst]['z']:+.1f})",
             f"{w['diff']:+.2f}", f"{w['sigma_diff']:.2f}", f"{w['sigma']:.2f}", f"{w['sigma_from_halves']:.2f}"]
 
 
@@ -533,7 +533,7 @@ def models() -> None:
         print(table(["model", "frames", "fx", "fy", "cx", "cy", "RMS px", "rejected", "missing terms"], rows))
         print()
     print("### Cross-validation: the two halves of the frames (alternate frames) calibrated apart\n")
-    print(table(["sequence, model", "RMS z over parameters", "worst (z)", "focal a - b px",
+    print(table(["sequence, model", "ratio sqrt(chi2 / k)", "p", "worst (z)", "focal a - b px",
                  "predicted σ of a - b", "σ focal (all frames)", "|a - b| / 2"], halves))
     print()
     flat_turntable()

@@ -48,7 +48,7 @@ from reconstruct.engine.loss import LOSSES
 from reconstruct.geometry.model import TurntableModel, dense_jacobian, recommended_masks
 from reconstruct.geometry.problem import Params, block_slices
 from reconstruct.geometry.rotations import quat_from_matrix, rz, tilt_deg_of_quat
-from reconstruct.geometry.uncertainty import derived_sigmas
+from reconstruct.geometry.uncertainty import Gradient, derived_sigmas
 
 #: command-line projection names -> the model's (P2 = "scaled": s, eta; P1 = "pinhole": f, t_z)
 PROJECTIONS = {"scaled": "p2", "pinhole": "p1"}
@@ -652,6 +652,31 @@ def intrinsics_with_sigma(result: "CalibrationResult") -> dict:
     return {n: v for n, v in values.items() if v[1] > 0}
 
 
+def intrinsics_covariance(result: "CalibrationResult", names) -> np.ndarray:
+    """``(k, k)`` covariance (at ``sigma_hat``) of the camera parameters ``names`` of
+    :func:`intrinsics_with_sigma`, by the delta method from the engine's covariance."""
+    m, g = result.model, result.params.globals_
+    G = Gradient(result.engine.covariance, result.engine.sigma_hat)
+    if m.projection == "opencv":
+        block = lambda n: "fx" if (n == "fy" and m.square_pixels) else n
+        terms = {n: {("global", block(n), 0, 0): 1.0} for n in names}
+    else:
+        sl = block_slices(m.global_blocks)
+        if m.projection == "p1":
+            focal = {("global", "f", 0, 0): 1.0}
+        else:
+            s_, eta = g[sl["s"]][0], g[sl["eta"]][0]
+            focal = {("global", "s", 0, 0): 1.0 / eta, ("global", "eta", 0, 0): -s_ / eta ** 2}
+        every = {"f_px": focal, "cx": {("global", "pp", 0, 0): 1.0}, "cy": {("global", "pp", 0, 1): 1.0},
+                 "k1": {("global", "k", 0, 0): 1.0}, "k2": {("global", "k", 0, 1): 1.0}}
+        terms = {n: every[n] for n in names}
+    rows = np.zeros((len(names), len(G.rows)))
+    for i, n in enumerate(names):
+        for key, v in terms[n].items():
+            rows[i, G.rows[key]] += v
+    return rows @ result.engine.covariance.matrix @ rows.T * G.scale ** 2
+
+
 def cross_validation(observations: GridObservations, options: CalibrationOptions,
                      result: "CalibrationResult") -> dict:
     """Calibrate the two halves of the used frames (alternate frames: both span the motion) apart,
@@ -659,14 +684,15 @@ def cross_validation(observations: GridObservations, options: CalibrationOptions
 
     For each parameter estimated in both, ``z = (a - b) / sqrt(sigma_a^2 + sigma_b^2)``. With an
     honest sigma ``z`` is a standard normal and ``|a - b| / 2`` estimates the whole sequence's
-    sigma (each half has about twice its variance). ``consistent``: ``sum z^2`` below the 0.1 %
-    tail of a chi-square with one degree per parameter (:data:`CROSS_VALIDATION_P`; the z of
-    correlated parameters are taken as independent, which the correlation of e.g. ``k1, k2``
-    makes a little lenient).
+    sigma (each half has about twice its variance). Together: ``chi2 = d^T (C_a + C_b)^-1 d`` of
+    the difference vector ``d`` with the halves' covariances (:func:`intrinsics_covariance`), a
+    chi-square with one degree per parameter; ``ratio = sqrt(chi2 / k)`` (about 1 when the sigma
+    is honest, the factor it is overconfident by otherwise); ``consistent``: ``chi2`` outside the
+    :data:`CROSS_VALIDATION_P` tail.
 
     Returns a dict: ``halves`` (image indices), ``params`` {name: a, b, diff, sigma_diff, z,
-    sigma (the whole sequence's), sigma_from_halves}, ``rms_z``, ``p_value``, ``worst`` (the name
-    of the largest ``|z|``), ``consistent``; or ``{"halves", "status"}`` when a half cannot be calibrated.
+    sigma (the whole sequence's), sigma_from_halves}, ``rms_z``, ``chi2``, ``ratio``, ``p_value``,
+    ``worst`` (the name of the largest ``|z|``), ``consistent``; or ``{"halves", "status"}`` when a half cannot be calibrated.
     """
     frames = result.frames_used
     halves = [frames[0::2], frames[1::2]]
@@ -693,11 +719,19 @@ def cross_validation(observations: GridObservations, options: CalibrationOptions
         sd = float(np.hypot(a[name][1], b[name][1]))
         table[name] = {"a": a[name][0], "b": b[name][0], "diff": diff, "sigma_diff": sd,
                        "z": diff / sd, "sigma": whole[name][1], "sigma_from_halves": abs(diff) / 2}
-    z = np.array([v["z"] for v in table.values()])
-    p = float(chi2_dist.sf(np.sum(z ** 2), z.size)) if z.size else None
-    out.update(status="ok", params=table, rms_z=float(np.sqrt(np.mean(z ** 2))) if z.size else None,
-               p_value=p, worst=max(table, key=lambda n: abs(table[n]["z"])) if table else None,
-               consistent=bool(p is None or p >= CROSS_VALIDATION_P))
+    names = list(table)
+    out.update(status="ok", params=table, rms_z=None, chi2=None, ratio=None, p_value=None, worst=None,
+               consistent=True)
+    if not names:
+        return out
+    z = np.array([table[n]["z"] for n in names])
+    d = np.array([table[n]["diff"] for n in names])
+    C = intrinsics_covariance(fits[0], names) + intrinsics_covariance(fits[1], names)
+    chi2 = float(d @ np.linalg.lstsq(C, d, rcond=1e-12)[0])
+    p = float(chi2_dist.sf(chi2, len(names)))
+    out.update(rms_z=float(np.sqrt(np.mean(z ** 2))), chi2=chi2, ratio=float(np.sqrt(chi2 / len(names))),
+               p_value=p, worst=max(names, key=lambda n: abs(table[n]["z"])),
+               consistent=p >= CROSS_VALIDATION_P)
     return out
 
 
@@ -997,7 +1031,8 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
             cv = out.cross_validation
             if cv.get("consistent") is False:
                 out.warnings.append(
-                    f"the halves of the frames differ by {cv['rms_z']:.2g}x their predicted standard "
-                    f"deviation (worst {cv['worst']}): the reported sigma is overconfident by about "
-                    f"that factor")
+                    f"the halves of the frames differ by {cv['ratio']:.2g}x their predicted standard "
+                    f"deviation (chi-square {cv['chi2']:.3g} for {len(cv['params'])} parameters, p "
+                    f"{cv['p_value']:.2g}; worst {cv['worst']}): the reported sigma is overconfident "
+                    f"by about that factor")
     return out

@@ -190,7 +190,7 @@ def _summary(calib: dict, out: str) -> str:
     else:
         focal = f"f {calib['f_px']:.6g} ± {sig.get('f_px', nan):.2g} px"
     cv = calib.get("cross_validation") or {}
-    halves = f", halves differ by {cv['rms_z']:.2g} sigma" if cv.get("rms_z") is not None else ""
+    halves = f", halves differ by {cv['ratio']:.2g} sigma" if cv.get("ratio") is not None else ""
     return (f"{PROG}: {focal}{halves}, tilt "
             f"{calib['tilt_deg']:.5g} deg, distance {calib['distance']:.6g}, RMS {calib['rms_px']:.3g} px, "
             f"worst {calib['worst_residual_px']:.3g} px, {calib['rejected']} rejected, "

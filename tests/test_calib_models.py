@@ -121,5 +121,6 @@ def test_boofcv_chessboard_against_opencv():
     # rejects ~10 of 312 corners at 3 sigma, OpenCV none: measured differences 0.9-1.8 px)
     np.testing.assert_allclose(ours, [K[0, 0], K[1, 1], K[0, 2], K[1, 2]], atol=2.0)
     cv = js["cross_validation"]
-    # sigma consistent with the halves' difference: the focal lengths within 3 predicted sigma
-    assert abs(cv["params"]["fx"]["z"]) < 3 and abs(cv["params"]["fy"]["z"]) < 3
+    # sigma consistent with the halves' difference: the chi-square test passes (measured ratio
+    # 1.6, p 0.008 against the 0.001 threshold) and the focal lengths are within 3 predicted sigma
+    assert cv["consistent"] and abs(cv["params"]["fx"]["z"]) < 3 and abs(cv["params"]["fy"]["z"]) < 3

@@ -101,10 +101,11 @@ def write_calibration_report(out_dir, calib: dict, observations, truth: dict | N
         notes.append(f"Not determined by these images, held: {', '.join(calib['unobservable'])} "
                      "(fy: tied to fx).")
     cv = calib.get("cross_validation") or {}
-    if cv.get("status") == "ok" and cv.get("rms_z") is not None:
+    if cv.get("status") == "ok" and cv.get("ratio") is not None:
         notes.append(f"Cross-validation (alternate frames calibrated apart): the halves' camera "
-                     f"parameters differ by {cv['rms_z']:.2g} of their predicted σ (RMS over "
-                     f"{len(cv['params'])}; χ² p = {cv['p_value']:.2g}, worst {cv['worst']}).")
+                     f"parameters differ by {cv['ratio']:.2g}× their predicted σ (χ² "
+                     f"{cv['chi2']:.3g} for {len(cv['params'])}, p = {cv['p_value']:.2g}; worst "
+                     f"{cv['worst']}).")
     if frame is None:
         notes.append("No frame image was given, so there is no detection overlay.")
     report = {"generator": GENERATOR, "kind": "calibration", "title": "Turntable camera calibration",
