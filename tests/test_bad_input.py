@@ -24,9 +24,11 @@ import hashlib
 import json
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +98,33 @@ def setup_sizes_differ(src, d):
     _images_only(src.grid, d / "in")
     im = cv2.imread(str(d / "in" / "frame_001.png"), cv2.IMREAD_UNCHANGED)
     cv2.imwrite(str(d / "in" / "frame_001.png"), im[:200, :300])
+
+
+def setup_too_large(src, d):
+    """frame_001.png replaced by a valid PNG whose header states 60000 x 60000 pixels (3.6e9, above
+    OpenCV's 2^30 limit), with one small zlib stream of data."""
+    _images_only(src.grid, d / "in")
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+    header = chunk(b"IHDR", struct.pack(">IIBBBBB", 60000, 60000, 8, 0, 0, 0, 0))
+    png = b"\x89PNG\r\n\x1a\n" + header + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b"")
+    (d / "in" / "frame_001.png").write_bytes(png)
+
+
+def setup_truncated_png(src, d):
+    """frame_001.png cut at half its bytes: a whole header, half the data, no IEND."""
+    _images_only(src.grid, d / "in")
+    data = (d / "in" / "frame_001.png").read_bytes()
+    (d / "in" / "frame_001.png").write_bytes(data[:len(data) // 2])
+
+
+def setup_truncated_jpeg(src, d):
+    """frame_001 as a JPEG cut at half its bytes (libjpeg would fill in the missing rows)."""
+    _images_only(src.grid, d / "in")
+    im = cv2.imread(str(d / "in" / "frame_001.png"), cv2.IMREAD_UNCHANGED)
+    (d / "in" / "frame_001.png").unlink()
+    ok, data = cv2.imencode(".jpg", im)
+    (d / "in" / "frame_001.jpg").write_bytes(data.tobytes()[:data.size // 2])
 
 
 def setup_blank(src, d):
@@ -226,6 +255,12 @@ CASES = [
     calib_case("calib-zero-byte-image", ("{in}", *GRID, *OUT), 2, "is empty", setup_zero_byte),
     calib_case("calib-unreadable-image", ("{in}", *GRID, *OUT), 2, "cannot be read", setup_unreadable),
     calib_case("calib-image-sizes-differ", ("{in}", *GRID, *OUT), 2, "one size", setup_sizes_differ),
+    calib_case("calib-image-too-large", ("{in}", *GRID, *OUT), 2, "frame_001.png is too large: 60000x60000",
+               setup_too_large),
+    calib_case("calib-image-png-truncated", ("{in}", *GRID, *OUT), 2, "frame_001.png is truncated",
+               setup_truncated_png),
+    calib_case("calib-image-jpeg-truncated", ("{in}", *GRID, *OUT), 2, "frame_001.jpg is truncated",
+               setup_truncated_jpeg),
     calib_case("calib-no-grid-in-images", ("{in}", *GRID, *OUT), 2, "grid was found in 0 of 3", setup_blank),
     # calibrate-camera: the options
     calib_case("calib-grid-0x7", ("{in}", "--grid", "0x7", "--pitch", "19mm", *OUT), 2, "at least 2 rows"),
@@ -319,6 +354,12 @@ CASES = [
     scan_case("scan-zero-byte-image", ("{in}", *SCAN_OUT), 2, "is empty", setup_zero_byte),
     scan_case("scan-unreadable-image", ("{in}", *SCAN_OUT), 2, "cannot be read", setup_unreadable),
     scan_case("scan-image-sizes-differ", ("{in}", *SCAN_OUT), 2, "one size", setup_sizes_differ),
+    scan_case("scan-image-too-large", ("{in}", *SCAN_OUT), 2, "frame_001.png is too large: 60000x60000",
+              setup_too_large),
+    scan_case("scan-image-png-truncated", ("{in}", *SCAN_OUT), 2, "frame_001.png is truncated",
+              setup_truncated_png),
+    scan_case("scan-image-jpeg-truncated", ("{in}", *SCAN_OUT), 2, "frame_001.jpg is truncated",
+              setup_truncated_jpeg),
     scan_case("scan-images-calibration-other-size", ("{in}", *SCAN_OUT, "--calibration", "{d}/calib.json"),
               2, "calibration is for", setup_scan_images_other_size_calib),
     scan_case("scan-images-calibration-other-size-quiet", ("{in}", *SCAN_OUT, "--calibration",

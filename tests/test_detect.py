@@ -5,6 +5,7 @@ import pytest
 
 from calib.detect import Dots, conical_template, detect_dots
 from helpers_detect import intensity_centroid, render_coverage, shade
+from turntable_sim.presets import simulate
 
 
 def one_dot(u, v, radius_px, shape=(64, 64)):
@@ -150,7 +151,6 @@ def test_dots_beside_the_sheet_edge_keep_their_centre():
     edge's pixels: -0.007 / -0.009 px, 0.0001 px per row, RMS 0.010 px; with the fitted edge:
     +0.005 / -0.004 px, -0.0006 px per row, RMS 0.0085 px (seed 7; seeds 8 and 9: outer rows
     within 0.0014 px, trend within 0.0004, RMS within 0.0004)."""
-    simulate = pytest.importorskip("turntable_sim.presets").simulate
     # 16x16 supersampling: the preset's 4x4 adds its own 0.01-0.02 px row pattern (docs/detection.md)
     sim = simulate("grid", "szeliski93-calib", frames=1, image_noise=0.5, seed=7, supersample=16,
                    image_size=(320, 240))  # the grid spans 160 x 80 px: a smaller frame renders faster
@@ -177,7 +177,6 @@ def test_dots_beside_an_oblique_sheet_edge_keep_their_centre():
     edge) left the ring at RMS 0.0148 / max 0.0308 px (inner max 0.0164); the fitted edge gives
     RMS 0.0105 / max 0.0188 px (seed 7; seeds 8, 9 and a 78.75-degree turn: ring RMS 0.0103-0.0111,
     max 0.017-0.022 against 0.0149-0.0161 and 0.027-0.036 before)."""
-    simulate = pytest.importorskip("turntable_sim.presets").simulate
     # 16x16 supersampling: the preset's 4x4 adds its own 0.01-0.02 px row pattern (docs/detection.md)
     sim = simulate("grid", "szeliski93-calib", frames=1, start_deg=11.25, image_noise=0.5, seed=7,
                    supersample=16, image_size=(320, 240))

@@ -7,8 +7,7 @@ from scipy.spatial.transform import Rotation
 from calib.detect import ellipse_centres_px
 from calib.grid import track_images
 from calib.target import DotGrid
-
-simulate = pytest.importorskip("turntable_sim.presets").simulate
+from turntable_sim.presets import simulate
 
 
 def truth_h(truth, j):

@@ -76,14 +76,17 @@ def test_jacobian_central_difference(name):
             assert np.max(np.abs(num - J[:, i])) <= 1e-6 * scale, (name, i)
 
 
-CASES = [(name, start, solver) for diff in ("average", "higher") for name in DIFFICULTY[diff]
+#: the known failures run their solve and must fail (strict): a fix shows up as an unexpected pass
+CASES = [pytest.param(name, start, solver, marks=[pytest.mark.xfail(
+            strict=True, raises=AssertionError,
+            reason=f"{name} from start {start}: LM (Ceres too) leaves for a flat region")]
+            if (name, start) in KNOWN_FAILURES else [])
+         for diff in ("average", "higher") for name in DIFFICULTY[diff]
          for start in (1, 2) for solver in ("schur", "ceres")]
 
 
 @pytest.mark.parametrize("name,start,solver", CASES)
 def test_solvers_reach_certified_values(name, start, solver):
-    if (name, start) in KNOWN_FAILURES:
-        pytest.xfail(f"{name} from start {start}: LM (Ceres too) leaves for a flat region")
     d = dataset(name)
     p = NISTProblem.from_dataset(d)
     res = solve(p, p.params(d.starts[start - 1]), SolveOptions(solver=solver, **TIGHT))

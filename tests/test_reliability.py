@@ -109,7 +109,8 @@ def test_a_depth_branch_that_rejects_the_observations_against_it_does_not_win():
     threshold for what it rejected: the gap is 7.5, within AMBIGUOUS_CHI2, and the result says so."""
     scene = _scene("free", distance=1000.0, total_deg=32.0, noise_px=0.5, dropout=0.0)
     out = robustness.run_scene(scene, 9)
-    assert out["outcome"] in ("ok", "refused"), out
+    # the branch kept is the reflection (31.7 off; the other 3.4): the only right answer is the refusal
+    assert out["outcome"] == "refused" and out["status"] == "ambiguous", out
 
 
 def test_the_scan_prediction_matches_the_scatter():

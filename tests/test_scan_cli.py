@@ -148,7 +148,9 @@ def test_images_are_tracked_and_reconstructed(tmp_path, capsys):
     # KLT on the rendered cube: the 5-deg steps come back to a few tenths of a degree
     np.testing.assert_allclose(np.diff(scan["angles_deg"]), 5.0, atol=0.5)
     # the 3D error is measured on the tracks that follow a true blob (matched in the images)
-    assert "err3d" not in scan or scan["err3d"]["similarity"] < 5.0
+    # --truth given and the tracks follow true blobs: the error must be there (measured 1.29 on the
+    # 100-unit cube; 2.5 allows the tracker's seeded sub-pixel jitter twice over)
+    assert scan["err3d"]["similarity"] < 2.5
     for out in (seq, seq / "scan"):                 # never into the input folder
         code, err = run([seq, "--out", out, "--calibration", seq / "truth.json"], capsys)
         assert code == EXIT_BAD_INPUT and "images folder" in err
@@ -189,14 +191,15 @@ def test_init_tomasi_kanade_reaches_the_structure_of_the_flat_start(sphere, tmp_
     assert align_similarity(scan_points(tmp_path / "tk"), scan_points(tmp_path / "plane")).rms < 1e-3
 
 
-def test_init_oliensis_works_or_exits_not_usable(sphere, tmp_path, capsys):
+def test_init_oliensis_refuses_a_turntable(sphere, tmp_path, capsys):
     out = tmp_path / "ol"
     code, err = run([sphere / "tracks.csv", "--out", out, "--calibration", sphere / "truth.json",
                      "--init", "oliensis", "--quiet"], capsys)
-    # a turntable's camera centres are coplanar, which defeats Oliensis-Werman (docs/initialisers.md)
-    assert code in (EXIT_OK, EXIT_NOT_USABLE)
-    if code == EXIT_NOT_USABLE:
-        assert len(err.splitlines()) == 1 and "--init oliensis" in err and not out.exists()
+    # a turntable's camera centres are coplanar, which defeats Oliensis-Werman (docs/initialisers.md):
+    # on this input the only right answer is "not usable", saying why, and no output
+    assert code == EXIT_NOT_USABLE, err
+    assert len(err.splitlines()) == 1 and "--init oliensis" in err and "coplanar" in err
+    assert not out.exists()
 
 
 def test_init_with_incomplete_tracks_is_bad_input(sphere, tmp_path, capsys):

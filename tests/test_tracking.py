@@ -340,8 +340,26 @@ def test_progress_bar_goes_to_stderr(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_score_of_the_truth_against_itself_is_perfect():
-    _, truth = blob_sequence(seed=9, n_frames=4)
-    score = score_tracks(truth, truth)
-    assert score.rms_px == 0.0 and score.fraction_tracked == 1.0 and score.n_wrong_obs == 0
-    assert score.mean_length == pytest.approx(len(truth) / truth.n_tracks)
+def test_score_of_a_known_corruption_of_the_truth_is_that_corruption():
+    """Four true tracks over six frames, 50 px apart; found: track 0 with a known offset and
+    jitter, track 1 switching onto track 2 for its last two frames, a spurious track, track 3 not
+    found. Every field of the score is worked out by hand from that."""
+    f = np.arange(6)
+    true_uv = {k: np.c_[20.0 + 50 * k + 2.0 * f, 40.0 + 0.5 * f] for k in range(4)}
+    truth = Tracks(np.tile(f, 4), np.repeat(np.arange(4), 6), np.concatenate([true_uv[k] for k in range(4)]))
+    jitter = np.c_[np.where(f % 2 == 0, 0.1, -0.1), np.zeros(6)]
+    offset_track = true_uv[0] + [0.3, 0.4] + jitter               # errors (0.4 | 0.2, 0.4) px
+    switching = np.where((f >= 4)[:, None], true_uv[2], true_uv[1])
+    spurious = np.c_[1000.0 + f, 1000.0 + f]
+    found = Tracks(np.tile(f, 3), np.repeat([10, 11, 12], 6), np.concatenate([offset_track, switching, spurious]))
+    score = score_tracks(found, truth)
+    assert (score.n_found, score.n_matched, score.n_true) == (3, 2, 4)
+    assert score.fraction_tracked == 0.5            # tracks 0 and 1; 2 only by a minority of 11
+    assert score.n_wrong_obs == 2                   # track 11's two frames on track 2
+    assert score.mean_length == 6.0
+    # rms over the 10 observations on their true point: 3 x (0.4^2 + 0.4^2) + 3 x (0.2^2 + 0.4^2)
+    assert score.rms_px == pytest.approx(np.sqrt(1.56 / 10), rel=1e-12)
+    # offset removed: the +-0.1 jitter of track 10 (6 x 0.01) over 5 + 3 degrees of freedom
+    assert score.rms_offset_free_px == pytest.approx(np.sqrt(0.06 / 8), rel=1e-12)
+    perfect = score_tracks(truth, truth)
+    assert perfect.rms_px == 0.0 and perfect.fraction_tracked == 1.0 and perfect.n_wrong_obs == 0

@@ -2,8 +2,10 @@
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
+import scipy.io as scipy_io
 
 from reconstruct.features.tracking import MonotonicityOptions, track_klt, track_monotonicity
 
@@ -12,8 +14,6 @@ N_FRAMES = 6  # 10 degrees apart; enough for 3+ frame tracks and fast (~0.3 s KL
 
 
 def load_dino(n_frames):
-    cv2 = pytest.importorskip("cv2")
-    scipy_io = pytest.importorskip("scipy.io")
     if not (DINO / "images").is_dir():
         pytest.skip(f"real data not found at {DINO}")
     images = [cv2.imread(str(DINO / "images" / f"viff.{j:03d}.png"), cv2.IMREAD_GRAYSCALE)

@@ -11,8 +11,7 @@ import pytest
 from reconstruct.features.tracking import (MonotonicityOptions, deadband_for_noise, score_tracks, track_klt,
                                   track_monotonicity)
 from reconstruct.features.tracks import Tracks
-
-simulate = pytest.importorskip("turntable_sim.presets").simulate
+from turntable_sim.presets import simulate
 
 
 def truth_tracks(truth, key):

@@ -7,6 +7,8 @@ import pytest
 
 from reconstruct.features.tracks import (Segments, Tracks, read_segments, read_tracks, write_segments,
                                 write_tracks)
+from turntable_sim.presets import simulate
+from turntable_sim.tracks import write_csv_atomic
 
 
 def random_tracks(rng, n_frames=7, n_tracks=11, with_sigma=False):
@@ -189,11 +191,9 @@ def test_writer_rejects_non_tracks(tmp_path):
 
 
 def test_reads_the_simulators_tracks_file(tmp_path):
-    sim_tracks = pytest.importorskip("turntable_sim.tracks")
-    simulate = pytest.importorskip("turntable_sim.presets").simulate
     sim = simulate("object", "szeliski93-sphere", tracks_only=True, seed=2, noise=0.5)
     path = tmp_path / "tracks.csv"
-    sim_tracks.write_csv_atomic(str(path), "frame,track,u,v", sim.tracks)
+    write_csv_atomic(str(path), "frame,track,u,v", sim.tracks)
     t = read_tracks(path)
     np.testing.assert_array_equal(t.frame, sim.tracks[:, 0].astype(int))
     np.testing.assert_array_equal(t.track, sim.tracks[:, 1].astype(int))
