@@ -50,6 +50,7 @@ _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 _ELLIPSE_FILL_RANGE = (0.5, 1.3)
 _TAIL_REACH_PX = 2.5  # another dark region's blur tail is subtracted this far from it (pixels)
 _FAR_PX = _TAIL_REACH_PX + 2.5  # a region this far (Euclidean) from a dot's support: no tail on it
+_T_CLIP_FAR, _T_CLIP_IN = -ndtri(1e-9), -ndtri(1.0 - 1e-9)  # the smooth distance's clip (px)
 _TAIL_ZERO_PX = 1.0  # nearer than this to another dark region, a pixel is counted as not this dot's
 # largest RMS coverage residual of an accepted edge fit: on the paper rig straight edges and corners
 # fit to 0.003-0.011 (noise 0.003), a corner fitted as one edge leaves 0.027-0.17
@@ -234,7 +235,12 @@ def _smooth_distance_px(region: np.ndarray, scale_px: float = 1.0) -> np.ndarray
     straight edge through pixel-sized steps; corners count as nearer, as their blur tails are
     darker). The region is continued beyond the array by replication."""
     blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), scale_px, borderType=cv2.BORDER_REPLICATE)
-    return -scale_px * ndtri(np.clip(blurred, 1e-9, 1.0 - 1e-9))
+    # -Phi^-1 of the blur clipped to [1e-9, 1 - 1e-9], evaluated only where it is not clipped
+    # (within a few pixels of the region's rim): half the cost, the same values
+    t = np.where(blurred <= 0.5, _T_CLIP_FAR, _T_CLIP_IN)
+    mid = (blurred > 1e-9) & (blurred < 1.0 - 1e-9)
+    t[mid] = -ndtri(blurred[mid])
+    return scale_px * t
 
 
 def _edge_coverage(edge, u, v):

@@ -10,10 +10,13 @@ Finding the grid in one image (:func:`label_grid`) uses no OpenCV grid finder:
    homography fitted to the labelled cells within two steps (an affine map while only three are
    known), and takes the nearest unused detection within ``gate`` times the local spacing whose area
    agrees with its neighbours' (within a factor ``area_ratio``). Cells claimed twice take neither.
-3. The labelled lattice must span the grid exactly: the ``rows x cols`` window (either axis order)
+3. The labelled lattice must span the grid: the ``rows x cols`` window (either axis order)
    holding the most dots is kept, every border row and column of it must hold a dot, and at least
-   ``min_fraction`` of the dots must be found. A partly visible grid is *not* labelled, since its
-   offset would be ambiguous.
+   ``min_fraction`` of the dots must be found. A grid partly out of the image (``image_size``
+   given) is labelled from what is seen: along an axis where the lattice is shorter than the grid,
+   the homography of the labelled dots must put the lattice's next row off the image (or within
+   half a spacing of its border) on one side and inside it on the other; the grid's border is the
+   side in view. Cut on both sides, or on neither, its offset is ambiguous and it is not labelled.
 4. Orientation: of the eight ways to map ``(a, b)`` onto ``(col, row)``, only those with the object's
    ``z = x × y`` pointing towards the camera are kept. In the image (``v`` down) that means
    ``det[d uv/d col, d uv/d row] < 0``: with columns running right, rows run **up**. This leaves the
@@ -214,41 +217,92 @@ def _grow(centres, areas, tree, seed, gate, area_ratio, max_extent):
         used.update(new.values())
 
 
-def _best_window(cells: dict, rows: int, cols: int):
+def _axis_starts(lo: int, hi: int, n: int, cut_low: bool, cut_high: bool) -> range:
+    """Window starts along one lattice axis whose cells span ``lo..hi``, for a grid ``n`` long:
+    every start when the cells span at least ``n`` (the window's border must then hold a cell);
+    for a shorter span (a grid partly out of view) the one start that puts the grid's border on
+    the side still in view, if exactly one side is cut by the image border (else none)."""
+    if hi - lo + 1 >= n:
+        return range(lo, hi - n + 2)
+    if cut_high and not cut_low:
+        return range(lo, lo + 1)
+    if cut_low and not cut_high:
+        return range(hi - n + 1, hi - n + 2)
+    return range(0)
+
+
+def _cut_sides(cells: dict, centres, image_size, a_axis: int):
+    """``(low, high)``: whether the lattice's next row beyond its lowest / highest coordinate along
+    ``a_axis`` falls (partly) outside the image, or within half a spacing of its border, under the
+    homography of the labelled cells (False, False without ``image_size``)."""
+    if image_size is None:
+        return False, False
+    ab = np.array(list(cells.keys()), float)
+    H = fit_homography(ab, centres[list(cells.values())])
+    if H is None:
+        return False, False
+    W, Hh = image_size
+    other = np.arange(ab[:, 1 - a_axis].min(), ab[:, 1 - a_axis].max() + 1)
+    out = []
+    for edge, step in ((ab[:, a_axis].min(), -1.0), (ab[:, a_axis].max(), 1.0)):
+        line = np.zeros((len(other), 2))
+        line[:, a_axis], line[:, 1 - a_axis] = edge + step, other
+        uv = apply_homography(H, line)
+        inner = line.copy()
+        inner[:, a_axis] = edge
+        margin = 0.5 * np.linalg.norm(uv - apply_homography(H, inner), axis=1)
+        inside = ((uv[:, 0] >= margin) & (uv[:, 0] <= W - 1 - margin) & (uv[:, 1] >= margin)
+                  & (uv[:, 1] <= Hh - 1 - margin))
+        out.append(bool(np.any(~inside)))
+    return tuple(out)
+
+
+def _best_window(cells: dict, rows: int, cols: int, centres=None, image_size=None):
     """The ``rows x cols`` window (lattice ``a`` along columns or along rows) with the most cells
-    and every border row and column occupied, as ``{(a, b) from the window corner: detection}``, or
-    None."""
+    and every border row and column occupied, as ``({(a, b) from the window corner: detection},
+    (na, nb))``, or None. With ``image_size``, a lattice shorter than the grid along an axis is
+    placed by :func:`_axis_starts` (a grid partly out of view; its border rows or columns on the
+    cut side stay empty)."""
     ab = np.array(list(cells.keys()))
+    cut = [_cut_sides(cells, centres, image_size, axis) for axis in (0, 1)]
     best = None
     for swap in ((False, True) if rows != cols else (False,)):
         na, nb = (rows, cols) if swap else (cols, rows)
-        for a0 in range(ab[:, 0].min(), ab[:, 0].max() - na + 2):
-            for b0 in range(ab[:, 1].min(), ab[:, 1].max() - nb + 2):
+        for a0 in _axis_starts(ab[:, 0].min(), ab[:, 0].max(), na, *cut[0]):
+            for b0 in _axis_starts(ab[:, 1].min(), ab[:, 1].max(), nb, *cut[1]):
                 inside = ((ab[:, 0] >= a0) & (ab[:, 0] < a0 + na)
                           & (ab[:, 1] >= b0) & (ab[:, 1] < b0 + nb))
                 sub = ab[inside]
-                if not (np.any(sub[:, 0] == a0) and np.any(sub[:, 0] == a0 + na - 1)
-                        and np.any(sub[:, 1] == b0) and np.any(sub[:, 1] == b0 + nb - 1)):
+                # a border row or column may be empty only on the cut side of a partial axis
+                free_a = np.ptp(ab[:, 0]) + 1 < na
+                free_b = np.ptp(ab[:, 1]) + 1 < nb
+                if not ((np.any(sub[:, 0] == a0) or (free_a and cut[0][0]))
+                        and (np.any(sub[:, 0] == a0 + na - 1) or (free_a and cut[0][1]))
+                        and (np.any(sub[:, 1] == b0) or (free_b and cut[1][0]))
+                        and (np.any(sub[:, 1] == b0 + nb - 1) or (free_b and cut[1][1]))):
                     continue
                 if best is None or inside.sum() > best[0]:
-                    best = (inside.sum(), {tuple(c - (a0, b0)): cells[tuple(c)] for c in sub})
-    return None if best is None else best[1]
+                    best = (inside.sum(), {tuple(c - (a0, b0)): cells[tuple(c)] for c in sub}, (na, nb))
+    return None if best is None else best[1:]
 
 
 _D4 = [np.array(m) for m in ([[1, 0], [0, 1]], [[0, -1], [1, 0]], [[-1, 0], [0, -1]], [[0, 1], [-1, 0]],
                               [[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]])]
 
 
-def _orientations(cells: dict, centres, target: DotGrid):
-    """All labellings ``(det_index per dot, H_img_obj)`` of a window with z towards the camera."""
+def _orientations(cells: dict, extent, centres, target: DotGrid):
+    """All labellings ``(det_index per dot, H_img_obj)`` of a window (its cells and its ``(na,
+    nb)`` extent) with z towards the camera."""
     ab = np.array(list(cells.keys()))
     det = np.array(list(cells.values()))
     obj_xy = target.points_in_obj()[:, :2]
+    na, nb = extent
+    corners = np.array([[0, 0], [na - 1, 0], [0, nb - 1], [na - 1, nb - 1]])
     out = []
     for g in _D4:
         colrow = ab @ g.T
-        colrow -= colrow.min(axis=0)
-        if colrow[:, 0].max() != target.cols - 1 or colrow[:, 1].max() != target.rows - 1:
+        colrow -= (corners @ g.T).min(axis=0)
+        if np.ptp(corners @ g.T, axis=0).tolist() != [target.cols - 1, target.rows - 1]:
             continue
         index = target.index(colrow[:, 1], colrow[:, 0])
         H = fit_homography(obj_xy[index], centres[det])
@@ -278,7 +332,7 @@ def _finish(target, centres, detection_index, status):
 
 
 def label_grid(centres_uv, target: DotGrid, *, areas_px=None, reference_uv=None, gate=0.3,
-               area_ratio=2.5, min_fraction=0.75, max_seeds=30) -> GridLabels:
+               area_ratio=2.5, min_fraction=0.75, max_seeds=30, image_size=None) -> GridLabels:
     """Find the grid among one image's detections and label every dot (see the module notes).
 
     Parameters
@@ -296,6 +350,10 @@ def label_grid(centres_uv, target: DotGrid, *, areas_px=None, reference_uv=None,
         Fraction of the ``rows*cols`` dots that must be labelled.
     max_seeds : int
         Seeds tried before giving up.
+    image_size : (W, H) pixels, optional
+        With it, a grid partly out of the image is labelled from what is seen: along an axis where
+        the lattice is shorter than the grid, the lattice's next row must fall off the image on
+        exactly one side, and the grid's border is put on the other (module notes, step 3).
 
     Returns
     -------
@@ -323,7 +381,7 @@ def label_grid(centres_uv, target: DotGrid, *, areas_px=None, reference_uv=None,
             if len(cells) < need:
                 continue
             result = _label_lattice(cells, centres, areas, target, need, reference_uv, gate,
-                                    area_ratio)
+                                    area_ratio, image_size)
             if result is not None:
                 return result
             refused += 1
@@ -335,12 +393,14 @@ def label_grid(centres_uv, target: DotGrid, *, areas_px=None, reference_uv=None,
                               f"detections (largest lattice {best_count} dots{why})")
 
 
-def _label_lattice(cells, centres, areas, target, need, reference_uv, gate, area_ratio):
-    """GridLabels from a grown lattice, or None if it holds no full, consistent grid window."""
-    window = _best_window(cells, target.rows, target.cols)
-    if window is None or len(window) < need:
+def _label_lattice(cells, centres, areas, target, need, reference_uv, gate, area_ratio, image_size=None):
+    """GridLabels from a grown lattice, or None if it holds no consistent grid window (full, or
+    cut by the border of an image of ``image_size``)."""
+    found = _best_window(cells, target.rows, target.cols, centres, image_size)
+    if found is None or len(found[0]) < need:
         return None
-    options = _orientations(window, centres, target)
+    window, extent = found
+    options = _orientations(window, extent, centres, target)
     if not options:
         return None
     if reference_uv is None:
@@ -548,9 +608,11 @@ class GridTracker:
         uv = np.where(np.isfinite(last.uv), last.uv + shift, moved)
         return uv, self.gate * local_spacing_px(H_pred, self.target)
 
-    def label(self, frame_number: int, centres_uv, areas_px=None, *, track=True) -> GridLabels:
+    def label(self, frame_number: int, centres_uv, areas_px=None, *, track=True,
+              image_size=None) -> GridLabels:
         """Label one frame's detections: tracked if possible (``track=True``), else labelled afresh
-        (with the prediction as reference)."""
+        (with the prediction as reference; ``image_size`` lets a grid partly out of view be
+        labelled, :func:`label_grid`)."""
         prediction = self.predict(frame_number)
         if track and prediction is not None:
             tracked = associate(centres_uv, *prediction, self.target,
@@ -559,7 +621,7 @@ class GridTracker:
                 return tracked
         return label_grid(centres_uv, self.target, areas_px=areas_px,
                           reference_uv=None if prediction is None else prediction[0],
-                          min_fraction=self.min_fraction, **self.label_kwargs)
+                          min_fraction=self.min_fraction, image_size=image_size, **self.label_kwargs)
 
     def accept(self, frame_number: int, labels: GridLabels) -> GridLabels:
         """Record a frame's result and return it; frames not found (or, on a turntable, rejected
@@ -714,7 +776,8 @@ def label_image(image, frame_number: int, tracker: GridTracker, radius_range_px,
         if keep(labels):
             return labels, dots
     dots = detect_dots(image, radius_range_px, **detect_kwargs)
-    labels = tracker.label(frame_number, dots.centres_uv, dots.areas_px, track=plausible is None)
+    labels = tracker.label(frame_number, dots.centres_uv, dots.areas_px, track=plausible is None,
+                           image_size=(image.shape[1], image.shape[0]))
     if plausible is not None and labels.found and not plausible(labels):
         labels = _not_found(tracker.target, f"labelling fits no homography ({labels.rms_px:.2g} px)")
     return labels, dots
