@@ -219,7 +219,9 @@ FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 
 def colmap_dataset(n_obs: int, seed: int = 0):
     """pycolmap's synthetic reconstruction with ``n_obs`` observations (``n_obs / 50`` points seen
-    by all 50 images), then 0.5 px image noise and perturbed poses and points for BA to remove."""
+    by all 50 images), then 0.5 px image noise and perturbed poses and points (0.2 units, 0.5
+    degrees, 0.05 units: 5 LM iterations are all still far above the noise floor, so neither
+    solver stops early on an exactly unchanged cost)."""
     import pycolmap
 
     pycolmap.set_random_seed(seed)
@@ -231,8 +233,8 @@ def colmap_dataset(n_obs: int, seed: int = 0):
     opt.camera_params = [1280.0, 512.0, 384.0]
     rec = pycolmap.synthesize_dataset(opt)
     noise = pycolmap.SyntheticNoiseOptions()
-    noise.point2D_stddev, noise.point3D_stddev = 0.5, 0.05
-    noise.rig_from_world_rotation_stddev, noise.rig_from_world_translation_stddev = 0.1, 0.01
+    noise.point2D_stddev, noise.point3D_stddev = 0.5, 0.2
+    noise.rig_from_world_rotation_stddev, noise.rig_from_world_translation_stddev = 0.5, 0.05
     pycolmap.synthesize_noise(noise, rec)
     return rec
 
@@ -290,8 +292,11 @@ def _colmap_run(folder: Path) -> dict:
     t, c = time.perf_counter(), time.process_time()
     summary = pycolmap.create_default_bundle_adjuster(opts, config, rec).solve().ceres_summary
     wall, seconds = time.perf_counter() - t, time.process_time() - c
+    # per iteration over the 5 LM iterations asked for: the final costs agree with schur's after
+    # its 5 to rounding, while Ceres' summary counts 6 steps (successful + unsuccessful)
     return {"wall": wall, "seconds": seconds, "cost0": summary.initial_cost, "cost": summary.final_cost,
-            "iterations": summary.num_successful_steps + summary.num_unsuccessful_steps, "stats": {},
+            "iterations": COLMAP_ITERATIONS,
+            "stats": {"ceres_steps": summary.num_successful_steps + summary.num_unsuccessful_steps},
             "n_obs": rec.compute_num_observations(), "n_points": rec.num_points3D()}
 
 
@@ -333,8 +338,21 @@ def run_one(solver: str, n: int, folder: str | None = None) -> dict:
         model, x0 = make_problem(n)
         out = _scipy(model, x0) if solver == "scipy" else _engine(solver, model, x0)
         out.update(n_obs=model.n_observations, n_points=model.n_points)
-    out.update(solver=solver, peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+    out.update(solver=solver, peak_mb=peak_mb())
     return out
+
+
+def peak_mb() -> float:
+    """This process's peak resident memory: ``VmHWM`` (that of its own image; ``ru_maxrss`` carries
+    the parent's resident size across fork and exec: the pycolmap dataset the parent made showed up
+    in every child), or ``ru_maxrss`` where /proc is absent."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def run_isolated(solver: str, n: int, folder: Path | None = None) -> dict:
@@ -389,13 +407,14 @@ def table(rows: list[dict]) -> str:
 def colmap_table(rows: list[tuple[dict, dict]]) -> str:
     lines = ["| observations | points | schur CPU s/it | pycolmap CPU s/it | **ratio CPU** | schur wall s/it | "
              "pycolmap wall s/it | ratio wall | peak MB schur / pycolmap | **ratio memory** | "
-             "iterations schur / pycolmap | final cost, schur / pycolmap - 1 |",
+             "iterations schur / pycolmap (Ceres' steps) | final cost, schur / pycolmap - 1 |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s, c in rows:
         lines.append(f"| {s['n_obs']:,} | {s['n_points']:,} | {per_it(s):.4g} | {per_it(c):.4g} | "
                      f"**{per_it(s) / per_it(c):.2f}** | {per_it(s, 'wall'):.4g} | {per_it(c, 'wall'):.4g} | "
                      f"{per_it(s, 'wall') / per_it(c, 'wall'):.2f} | {s['peak_mb']:.0f} / {c['peak_mb']:.0f} | "
-                     f"**{s['peak_mb'] / c['peak_mb']:.2f}** | {s['iterations']} / {c['iterations']} | "
+                     f"**{s['peak_mb'] / c['peak_mb']:.2f}** | {s['iterations']} / {c['iterations']} "
+                     f"({c['stats']['ceres_steps']}) | "
                      f"{s['cost'] / c['cost'] - 1:.1e} |")
     return "\n".join(lines)
 
@@ -526,7 +545,9 @@ def main(argv=None) -> int:
         "file and solved by `reconstruct.bal` + `schur` with intrinsics fixed and the first two "
         "cameras fixed (the gauge), and by pycolmap 4.2.1's bundle adjuster on the same model with "
         "the same gauge (Ceres SPARSE_SCHUR, 1 thread); "
-        f"{COLMAP_ITERATIONS} LM iterations each, tolerances 0. Best of 3 turns below 1M "
+        f"{COLMAP_ITERATIONS} LM iterations each, tolerances 0, seconds per iteration over those "
+        f"{COLMAP_ITERATIONS} for both (Ceres' summary counts one step more; the final costs "
+        "show both made the same iterations). Best of 3 turns below 1M "
         "observations, of 2 at 1M. Ratio = schur / pycolmap (below 1: schur faster). The engine "
         "follows Ceres step for step: the final costs agree to rounding.\n\n"
         f"{colmap_text}\n\n"

@@ -60,6 +60,22 @@ class Segments:
             self.present = np.flatnonzero(counts)              # items with observations
             self.starts = (np.cumsum(counts) - counts)[self.present]
 
+    @property
+    def chunkable(self) -> bool:
+        """Whether :meth:`add_sums` can take the observations a run at a time."""
+        return self.is_sorted or self.order is not None
+
+    def add_sums(self, M: np.ndarray, start: int, out: np.ndarray) -> None:
+        """Add the per-item sums of observations ``start ..`` (``M (m, n_run)``) into ``out (n, m)``;
+        :attr:`chunkable` only. One run over all observations gives exactly :meth:`sums`."""
+        idx = self.index[start:start + M.shape[1]]
+        if self.order is not None:
+            out[idx] = M.T
+            return
+        if idx.size:
+            first = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+            out[idx[first]] += np.add.reduceat(M, first, axis=1).T
+
     def sums(self, M: np.ndarray) -> np.ndarray:
         """``M (m, N)`` -> ``(n, m)`` per-item sums, as :func:`segment_sums`."""
         if self.order is not None:
@@ -389,12 +405,10 @@ def _normal_equations(lin: Linearization, st: Structure) -> None:
     g_c = np.zeros(lay.n_c)
     g = np.einsum("kan,kn->an", Jt, rt)                                     # J^T r rows, (pt+ft+gt, N)
     if pt:
-        P = _outer(Jt, lin.At, st.buffer("P", (Jt.shape[1], pt, n)))       # [A^T A; B^T A; C^T A]
-        lin.V = st.by_point.sums(P[:pt].reshape(pt * pt, n)).reshape(n_p, pt, pt)
-        lin.W_gp = st.by_point.sums(P[pt + ft:].reshape(gt * pt, n)).reshape(n_p, gt, pt)
+        lin.V, lin.W_gp, W_fp = _point_products(lin, st)
         lin.g_p = st.by_point.sums(g[:pt])
         if ft:
-            lin.W_fp = st.by_pair.sums(P[pt:pt + ft].reshape(ft * pt, n)).reshape(-1, ft, pt)
+            lin.W_fp = W_fp
     if ft:
         G = _frame_products(Jt[:, pt:], ft, st)                              # [B^T B; C^T B]
         lin.U_ff = G[:, :ft]
@@ -404,6 +418,40 @@ def _normal_equations(lin: Linearization, st: Structure) -> None:
     lin.U_gg = np.zeros((gt, gt)) + sum(Ct[kk] @ Ct[kk].T for kk in range(Ct.shape[0]))
     g_c[nfft:] = g[pt + ft:].sum(axis=1)
     lin.g_c = g_c
+
+
+#: observations per run of :func:`_point_products` (a problem up to this size is one run)
+POINT_RUN = 65536
+
+
+def _point_products(lin: Linearization, st: Structure):
+    """``V`` ``(n_points, pt, pt)``, ``W_gp`` ``(n_points, gt, pt)`` and ``W_fp`` ``(n_pairs, ft, pt)``:
+    the products ``[A^T A; B^T A; C^T A]`` per observation summed per point and pair. When both
+    groupings allow it (:attr:`Segments.chunkable`) the products are formed and summed
+    ``POINT_RUN`` observations at a time (no ``(pt + ft + gt, pt, N)`` array: 216 MB at a million
+    BAL observations)."""
+    lay = st.layout
+    Jt, pt, ft, gt = lin.Jt, lin.pt, lin.ft, lay.gt
+    rows, n = Jt.shape[1], Jt.shape[2]
+    groups = [(st.by_point, slice(0, pt), lay.n_points), (st.by_point, slice(pt + ft, rows), lay.n_points)]
+    if ft:
+        groups.append((st.by_pair, slice(pt, pt + ft), st.pair_point.size))
+    if all(seg.chunkable for seg, _, _ in groups):
+        run = min(n, POINT_RUN)
+        buf = st.buffer("P", (rows, pt, run))
+        sums = [np.zeros((count, (sl.stop - sl.start) * pt)) for _, sl, count in groups]
+        for s in range(0, n, run):
+            e = min(n, s + run)
+            P = _outer(Jt[:, :, s:e], lin.At[:, :, s:e], buf[:, :, :e - s])
+            for (seg, sl, _), out in zip(groups, sums):
+                seg.add_sums(P[sl].reshape(-1, e - s), s, out)
+    else:
+        P = _outer(Jt, lin.At, st.buffer("P", (rows, pt, n)))
+        sums = [seg.sums(P[sl].reshape(-1, n)) for seg, sl, _ in groups]
+    V = sums[0].reshape(lay.n_points, pt, pt)
+    W_gp = sums[1].reshape(lay.n_points, gt, pt)
+    W_fp = sums[2].reshape(st.pair_point.size, ft, pt) if ft else None
+    return V, W_gp, W_fp
 
 
 def _frame_products(JB: np.ndarray, ft: int, st: Structure) -> np.ndarray:

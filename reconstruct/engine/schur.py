@@ -38,6 +38,12 @@ def finite(ev: Evaluation, used: np.ndarray) -> bool:
     return True
 
 
+def residuals_only(ev: Evaluation) -> Evaluation:
+    """``ev`` without its Jacobians, once the linearization holds them (at a million BAL
+    observations they are 190 MB, and the candidate's are evaluated beside them)."""
+    return Evaluation(ev.residuals, None, None, None)
+
+
 def gradient_max_norm(layout: Layout, x: Params, g_points: np.ndarray, g_c: np.ndarray) -> float:
     """Ceres' ``|x - Plus(x, -g)|_inf`` in ambient coordinates."""
     moved = layout.plus(x, -g_points, -g_c)
@@ -69,6 +75,7 @@ def _minimize(problem, x0, options, used, recorder, layout, st):
     if not finite(ev, used):
         return x, "nonfinite", "the model returned NaN or inf residuals or Jacobians at the start"
     lin = linearize(problem, st, x, ev, loss, a)
+    ev = residuals_only(ev)
     if options.jacobi_scaling:
         s_p, s_c = jacobi_scale(lin, layout)
     else:
@@ -124,6 +131,7 @@ def _minimize(problem, x0, options, used, recorder, layout, st):
                 return x, "failed", "the model returned a NaN or inf Jacobian at an accepted step"
             x, ev = candidate, ev_new
             lin = linearize(problem, st, x, ev, loss, a)
+            ev = residuals_only(ev)
             D_p, D_c = damping(lin, layout, s_p, s_c, options.min_diagonal, options.max_diagonal)
             mu = min(options.max_trust_radius, mu / max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3))
             v, accepted = 2.0, True
