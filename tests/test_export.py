@@ -101,11 +101,15 @@ def test_camera_to_world_inverts_world_to_camera():
 
 def test_ply_and_hull_round_trip_through_trimesh(result, tmp_path):
     files = export_files(result)
-    assert {"scan.json", "points.ply", "mesh.ply", "cameras.txt", "images.txt", "points3D.txt",
-            "transforms.json"} <= set(files)
+    assert {"scan.json", "points.ply", "hull.ply", "cameras.txt", "images.txt",
+            "points3D.txt"} == set(files)      # transforms.json only with the images' paths
+    names = [f"images/f{j}.png" for j in result.frame_ids]
+    with_paths = export_files(result, frame_paths=names, mask_paths=names)
+    frames = json.loads(with_paths["transforms.json"])["frames"]
+    assert [f["file_path"] for f in frames] == names == [f["mask_path"] for f in frames]
     cloud = trimesh.load(io.BytesIO(files["points.ply"]), file_type="ply")
     np.testing.assert_allclose(np.asarray(cloud.vertices), result.points_xyz, atol=1e-5)  # float32
-    mesh = trimesh.load(io.BytesIO(files["mesh.ply"]), file_type="ply")
+    mesh = trimesh.load(io.BytesIO(files["hull.ply"]), file_type="ply")
     assert mesh.is_watertight and len(mesh.vertices) <= len(result.points_xyz)
     assert hull_mesh_ply(np.c_[np.random.default_rng(0).normal(size=(20, 2)), np.zeros(20)]) is None
     scan = json.loads(files["scan.json"])
@@ -121,3 +125,12 @@ def test_write_all_is_all_or_nothing(tmp_path):
     write_all(tmp_path, {"scan.json": "{}", "points.ply": b"new"})
     assert (tmp_path / "points.ply").read_bytes() == b"new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["points.ply", "scan.json"]
+    # a name may hold one folder, created as needed; a failing set leaves no new folder
+    with pytest.raises(TypeError):
+        write_all(tmp_path, {"masks/a.png": b"x", "bad.txt": 1})
+    assert not (tmp_path / "masks").exists()
+    write_all(tmp_path, {"masks/a.png": b"x"})
+    assert (tmp_path / "masks" / "a.png").read_bytes() == b"x"
+    for bad in ("../x", "/tmp/x", "a/b/c"):
+        with pytest.raises(ValueError, match="file names"):
+            write_all(tmp_path, {bad: b"x"})

@@ -34,8 +34,9 @@ def test_tracks_with_calibration_writes_every_output(seq, tmp_path, capsys):
                      "--truth", seq / "truth.json", "--quiet"], capsys)
     assert code == EXIT_OK and err == ""
     names = {p.name for p in out.iterdir()}
-    assert names == {"scan.json", "points.ply", "mesh.ply", "cameras.txt", "images.txt",
-                     "points3D.txt", "transforms.json"}
+    # no images: no surface (mesh.ply) and no transforms.json (its file_paths would name nothing)
+    assert names == {"scan.json", "points.ply", "hull.ply", "cameras.txt", "images.txt",
+                     "points3D.txt"}
     scan = json.loads((out / "scan.json").read_text())
     truth = json.loads((seq / "truth.json").read_text())
     # 0.1 deg: 96 points at 0.3 px noise give angles to a few hundredths of a degree

@@ -1,5 +1,5 @@
-"""Exports of a reconstruction: PLY point cloud (and convex-hull mesh), COLMAP text model and a
-nerfstudio-style ``transforms.json``.
+"""Exports of a reconstruction: PLY point cloud (coloured) and its convex hull, COLMAP text model
+and a nerfstudio-style ``transforms.json``.
 
 Frames and pixels (docs/conventions.md, docs/turntable-scan.md):
 
@@ -143,9 +143,13 @@ def camera_to_world_opengl(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def nerfstudio_transforms(result, image_names=None, ply_name: str | None = "points.ply") -> dict:
+def nerfstudio_transforms(result, image_names=None, ply_name: str | None = "points.ply",
+                          mask_names=None) -> dict:
     """A nerfstudio ``transforms.json`` dict: shared OPENCV intrinsics (corner pixel origin) and
-    one ``{"file_path", "transform_matrix"}`` per frame (camera-to-world, OpenGL axes)."""
+    one ``{"file_path", "transform_matrix"}`` per frame (camera-to-world, OpenGL axes).
+
+    ``image_names`` and ``mask_names`` (one per model frame) are the paths written as
+    ``file_path`` and ``mask_path``: nerfstudio reads them relative to the json's folder."""
     model, params = result.model, result.params
     if result.camera.image_size is None:
         raise ValueError("transforms.json needs the image size (give --image-size or a calibration)")
@@ -160,6 +164,9 @@ def nerfstudio_transforms(result, image_names=None, ply_name: str | None = "poin
            **{name: float(full[name]) for name in ("k1", "k2", "k3", "p1", "p2")},
            "frames": [{"file_path": name, "transform_matrix": m.tolist(), "frame_id": int(fid)}
                       for name, m, fid in zip(names, c2w, result.frame_ids)]}
+    if mask_names is not None:
+        for frame, mask in zip(out["frames"], mask_names):
+            frame["mask_path"] = mask
     if ply_name:
         out["ply_file_path"] = ply_name
     return out
@@ -190,19 +197,27 @@ def hull_mesh_ply(xyz: np.ndarray) -> bytes | None:
 
 def write_all(out_dir, files: dict) -> list[Path]:
     """Write ``{name: str | bytes}`` into ``out_dir`` atomically as a set: every file goes to a
-    temporary in ``out_dir`` first; only when all are written are they renamed into place.
+    temporary beside its destination first; only when all are written are they renamed into place.
+    A name is a file name or ``folder/file name`` (e.g. ``masks/frame_000.png``); the folder is
+    created in ``out_dir`` as needed.
 
-    Returns the final paths. On any error the temporaries are removed and nothing is replaced.
+    Returns the final paths. On any error the temporaries (and folders this call created) are
+    removed and nothing is replaced.
     """
     out = Path(out_dir)
     if not out.is_dir():
         raise ValueError(f"output folder {out} does not exist")
-    staged = {}
+    staged, created = {}, []
     try:
         for name, content in files.items():
-            if Path(name).name != name:
-                raise ValueError(f"export names must be plain file names, got {name!r}")
-            fd, tmp = temp_beside(out, suffix="_" + name)
+            parts = Path(name).parts
+            if not 1 <= len(parts) <= 2 or any(p in ("", ".", "..") for p in parts) or Path(name).is_absolute():
+                raise ValueError(f"export names must be file names or folder/file names, got {name!r}")
+            folder = out / parts[0] if len(parts) == 2 else out
+            if not folder.is_dir():
+                folder.mkdir()
+                created.append(folder)
+            fd, tmp = temp_beside(folder, suffix="_" + parts[-1])
             staged[out / name] = tmp
             with os.fdopen(fd, "wb") as f:
                 f.write(content.encode() if isinstance(content, str) else content)
@@ -212,22 +227,36 @@ def write_all(out_dir, files: dict) -> list[Path]:
         for tmp in staged.values():
             if os.path.exists(tmp):
                 os.unlink(tmp)
+        for folder in created:
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
         raise
     return list(staged)
 
 
-def export_files(result, image_names=None, colors=None) -> dict:
-    """Every export of a usable result as ``{file name: content}``: ``scan.json``,
-    ``points.ply``, ``mesh.ply`` (when the points span a volume), the COLMAP text model and
-    ``transforms.json`` (the last two when the image size is known)."""
+def export_files(result, image_names=None, colors=None, frame_paths=None, mask_paths=None,
+                 scan: dict | None = None) -> dict:
+    """Every export of a usable result as ``{file name: content}``.
+
+    ``scan.json`` (``scan``, default ``result.to_json()``), ``points.ply`` (coloured with
+    ``colors``), ``hull.ply`` (the points' convex hull, when they span a volume), the COLMAP text
+    model (when the image size is known; ``image_names`` are its image names), and
+    ``transforms.json`` when the image size and ``frame_paths`` are known: ``frame_paths`` and
+    ``mask_paths`` (one per model frame) are its ``file_path`` / ``mask_path``, relative to the
+    output folder, so the json is only written where the images are there to be found. The
+    surface (``mesh.ply``) and the masks come from :mod:`reconstruct.surface`.
+    """
     if not result.usable:
         raise ValueError(f"the reconstruction is not usable ({result.status}): nothing to export")
-    files = {"scan.json": json.dumps(result.to_json(), indent=1, allow_nan=False) + "\n",
+    scan = result.to_json() if scan is None else scan
+    files = {"scan.json": json.dumps(scan, indent=1, allow_nan=False) + "\n",
              "points.ply": point_cloud_ply(result.points_xyz, colors)}
-    mesh = hull_mesh_ply(result.points_xyz)
-    if mesh is not None:
-        files["mesh.ply"] = mesh
+    hull = hull_mesh_ply(result.points_xyz)
+    if hull is not None:
+        files["hull.ply"] = hull
     if result.camera.image_size is not None:
         files.update(colmap_text(result, image_names, colors))
-        files["transforms.json"] = json.dumps(nerfstudio_transforms(result, image_names), indent=1) + "\n"
+        if frame_paths is not None:
+            files["transforms.json"] = json.dumps(nerfstudio_transforms(
+                result, frame_paths, mask_names=mask_paths), indent=1) + "\n"
     return files

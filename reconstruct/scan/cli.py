@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.output.export import export_files, write_all
+from reconstruct.output.export import write_all
+from reconstruct.scan.outputs import scan_files
 from reconstruct.scan.initialise import INCOMPLETE, METHODS, initial_params, problem_inputs
 from reconstruct.scan.lines import (LineSfmOptions, LineTruth, build_model, ply_line_set,
                                reconstruct_segments, segment_problem_inputs)
@@ -78,9 +79,11 @@ outputs in --out DIR:
                    history, stages, rejected counts, points [{{track, xyz}}], err3d with --truth,
                    point_sigma and size, sigma (a standard deviation per angle and camera
                    quantity; 0 where fixed); docs/turntable-scan.md lists every key
-  points.ply       the points (trimesh); mesh.ply their convex hull
+  points.ply       the points (trimesh), coloured from the images (median over their frames)
+  hull.ply         their convex hull
   cameras.txt, images.txt, points3D.txt   COLMAP text model (world = object frame)
-  transforms.json  nerfstudio-style per-frame camera-to-world poses (OpenGL axes)
+  transforms.json  nerfstudio-style per-frame camera-to-world poses (OpenGL axes), image input
+                   only: file_path relative to DIR (--copy-images: copies in DIR/images)
   tracks.csv       the tracker's output (image input only)
 
 example:
@@ -142,6 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-reject", action="store_true", help="no 3-sigma rejection")
     ap.add_argument("--loss", choices=("none", "huber", "cauchy"), default="none",
                     help="robust loss of the point-track solve (default none; docs/reliability.md)")
+    ap.add_argument("--copy-images", action="store_true",
+                    help="copy the images into DIR/images for transforms.json (default: it names "
+                         "them by their path relative to DIR)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars, no summary line")
     ap.add_argument("--verbose", action="store_true", help="one line per solve stage")
     return ap
@@ -385,6 +391,8 @@ def run(args) -> int:
         raise ValueError("--init quan-kanade factorises line segments: give --segments FILE")
     tracks, images, names = read_input(args)
     image_size = None if images is None else (images[0].shape[1], images[0].shape[0])
+    if args.copy_images and images is None:
+        raise ValueError("--copy-images needs a folder of images as INPUT")
     camera, refine = choose_camera(args, image_size)
     truth = read_json(args.truth, "--truth") if args.truth else None
     true_xyz = None if truth is None else truth_points(truth)
@@ -424,10 +432,8 @@ def run(args) -> int:
         print(f"{PROG}: error: reconstruction not usable ({result.status}): {result.message}",
               file=sys.stderr)
         return EXIT_NOT_USABLE
-    model_names = None
-    if names is not None:
-        model_names = [names[int(j)] for j in result.frame_ids]
-    files = export_files(result, model_names)
+    image_paths = None if names is None else [Path(args.input) / name for name in names]
+    files = scan_files(result, out_dir, image_paths, copy_images=args.copy_images)
     for name, t in extra.items():
         files[name] = tracks_csv_text(t)
     out_dir.mkdir(parents=True, exist_ok=True)
