@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # single-threaded.
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: venv browser demo test bench clean
+.PHONY: venv browser demo test bench docs-check clean
 
 venv: $(STAMP)
 
@@ -49,6 +49,12 @@ test: venv browser
 bench: venv
 	$(PY) -m pip install --quiet -e '.[bench]' || echo "could not install pycolmap: its comparison will skip"
 	$(PY) bench/engine.py
+
+# The tables in docs/ that a bench writes are fenced by <!-- docs-check: COMMAND --> ... <!-- /docs-check -->:
+# re-run the cheap ones (a few minutes) and list every figure that moved. Not part of `make test`;
+# `$(PY) bench/docs_check.py --slow` re-runs the slow ones too.
+docs-check: venv
+	$(PY) bench/docs_check.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -31,9 +31,11 @@ Usage::
     python bench/robustness.py envelope --inside --seed 10 --scenes 200 --json /tmp/inside.json
     python bench/robustness.py outliers --seeds 5 --json /tmp/outliers.json
     python bench/robustness.py report --envelope /tmp/envelope.json --outliers /tmp/outliers.json
+    python bench/robustness.py bounds --draws 300
 
 ``report`` prints the markdown tables of docs/reliability.md and draws
-docs/images/reliability_envelope.png and docs/images/reliability_outliers.png.
+docs/images/reliability_envelope.png and docs/images/reliability_outliers.png; ``bounds`` prints the
+sphere test's Cramér-Rao bounds beside DESIGN.md's table and the scatter of the estimate over draws.
 """
 
 from __future__ import annotations
@@ -54,10 +56,12 @@ sys.path.insert(0, str(ROOT))
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate  # noqa: E402
 from calib.grid import track_grid  # noqa: E402
 from calib.target import DotGrid  # noqa: E402
+from reconstruct.engine import SolveOptions, solve  # noqa: E402
 from reconstruct.geometry.align import align_similarity  # noqa: E402
-from reconstruct.geometry.model import dense_jacobian  # noqa: E402
+from reconstruct.geometry.model import TurntableModel, dense_jacobian  # noqa: E402
 from reconstruct.geometry.problem import Params  # noqa: E402
 from reconstruct.geometry.rotations import quat_from_rotvec  # noqa: E402
+from reconstruct.geometry.uncertainty import rms_bound_after_similarity  # noqa: E402
 from reconstruct.scan.sfm import Camera, SfmOptions, ambiguous, reconstruct  # noqa: E402
 from reconstruct.features.tracks import Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
@@ -96,16 +100,6 @@ def rig_overrides(scene: dict) -> dict:
 
 # -- the Cramér-Rao prediction of a scan ------------------------------------------------------------------
 
-def similarity_basis(Y: np.ndarray) -> np.ndarray:
-    """``(3n, 7)`` first-order motions of the points ``Y (n, 3)`` under a similarity: 3 shifts,
-    3 rotations about the centroid, 1 scale about the centroid."""
-    Yc = Y - Y.mean(0)
-    cols = [np.tile(e, len(Y)) for e in np.eye(3)]
-    cols += [np.cross(e, Yc).ravel() for e in np.eye(3)]
-    cols.append(Yc.ravel())
-    return np.stack(cols, axis=1)
-
-
 def truth_params(res, truth: dict) -> Params:
     """The solve's parametrisation at the truth: true points (by track id), the true turntable
     angles (free motion: ``q_j = Rz(theta_j)``, ``t_j = 0``), the solve's (known) globals with the
@@ -124,22 +118,10 @@ def truth_params(res, truth: dict) -> Params:
 
 
 def predicted_rms(res, truth: dict, noise_px: float) -> float:
-    """Cramér-Rao prediction of the 3D RMS after the best similarity (first order)."""
-    m = res.model
-    params = truth_params(res, truth)
-    J = dense_jacobian(m, params)
-    # the model whitens by the solve's sigma_px; the information of the true noise scales with it
-    sigma_model = 1.0 / m.sqrt_info[0, 0, 0]
-    info = J.T @ J * (sigma_model / max(noise_px, 1e-12)) ** 2
-    cov = np.linalg.pinv(info, rcond=1e-12, hermitian=True)
-    n = m.n_points
-    active = m.point_active.ravel()
-    C = np.zeros((3 * n, 3 * n))
-    k = int(active.sum())
-    C[np.ix_(active, active)] = cov[:k, :k]
-    B = similarity_basis(params.points)
-    Q = np.eye(3 * n) - B @ np.linalg.pinv(B)
-    return float(np.sqrt(max(np.trace(Q @ C @ Q), 0.0) / n))
+    """Cramér-Rao prediction of the 3D RMS after the best similarity (first order): the library's
+    :func:`~reconstruct.geometry.uncertainty.rms_bound_after_similarity` of the solve's model at
+    the truth."""
+    return rms_bound_after_similarity(res.model, truth_params(res, truth), noise_px)
 
 
 # -- runs -------------------------------------------------------------------------------------------------
@@ -149,13 +131,29 @@ def scan_case(scene: dict, seed: int, outliers: float = 0.0):
     sim = simulate("object", "szeliski93-sphere", tracks_only=True, seed=seed, size=SPHERE_SIZE,
                    points=SPHERE_POINTS, visibility="normal", noise=scene["noise_px"],
                    dropout=scene["dropout"], outliers=outliers, **rig_overrides(scene))
-    T = sim.truth
-    t = sim.tracks
+    return (*tracks_and_camera(sim), sim)
+
+
+def tracks_and_camera(sim):
+    """The simulator's tracks as :class:`Tracks` and its true camera as a :class:`Camera`."""
+    T, t = sim.truth, sim.tracks
     tracks = Tracks(t[:, 0].astype(np.int64), t[:, 1].astype(np.int64), t[:, 2:4])
     K = np.array(T["K"])
     camera = Camera(K[0, 0], (K[0, 2], K[1, 2]), tuple(T["q_cam_table"]), tuple(T["t"]),
-                    image_size=(WIDTH, HEIGHT), source="truth")
-    return tracks, camera, sim
+                    image_size=tuple(T["image_size"]), source="truth")
+    return tracks, camera
+
+
+def sphere_bound(mode: str, step_deg: float, noise_px: float, frames: int = 8, seed: int = 0) -> float:
+    """The Cramér-Rao bound on the 3D RMS after similarity of DESIGN.md's sphere test (the
+    ``szeliski93-sphere`` preset: 96 points on a sphere of diameter 100, every point in every
+    frame, camera known), ``mode`` "turntable" or "free", for Gaussian noise ``noise_px``: the
+    model of a zero-noise solve (its observations, masks and gauge) at the truth."""
+    sim = simulate("object", "szeliski93-sphere", tracks_only=True, seed=seed, noise=0.0, step_deg=step_deg,
+                   frames=frames)
+    tracks, camera = tracks_and_camera(sim)
+    res = reconstruct(tracks, camera, SfmOptions(mode=mode, reject_sigma=None, sigma_px=max(noise_px, 0.05)))
+    return predicted_rms(res, sim.truth, noise_px)
 
 
 def scan_options(scene: dict, mode: str, reject: bool = True, loss: str = "none") -> SfmOptions:
@@ -640,6 +638,57 @@ def report(args) -> None:
         outlier_figure(data, ROOT / "docs" / "images" / "reliability_outliers.png")
 
 
+#: DESIGN.md's sphere table, ``{(motion, sigma px): {step deg: bound}}``, quoted beside the computed bound
+DESIGN_SPHERE = {("free", 0.5): {1: 13.5, 2: 6.5, 4: 2.5, 8: 1.1}, ("free", 0.1): {1: 2.7, 2: 1.2, 4: 0.5, 8: 0.2},
+                 ("turntable", 0.5): {1: 7.1, 2: 3.5, 4: 1.8, 8: 0.9}}
+
+
+def bound_scatter(mode: str, step_deg: float, noise_px: float, draws: int, seed: int = 1) -> dict:
+    """The sphere test's bound beside the scatter over ``draws`` Gaussian draws: of the linearised
+    estimate (one Gauss-Newton step from the truth) and of LM from the truth, each aligned to the
+    truth by :func:`align_similarity`."""
+    sim = simulate("object", "szeliski93-sphere", tracks_only=True, seed=0, noise=0.0, step_deg=step_deg)
+    tracks, camera = tracks_and_camera(sim)
+    res = reconstruct(tracks, camera, SfmOptions(mode=mode, reject_sigma=None, sigma_px=max(noise_px, 0.05)))
+    m, x_true = res.model, truth_params(res, sim.truth)
+    J = dense_jacobian(m, x_true)
+    sigma_model = 1.0 / m.sqrt_info[0, 0, 0]
+    active, k = m.point_active.ravel(), int(m.point_active.sum())
+    exact = m.project(x_true)
+    rng = np.random.default_rng(seed)
+    linear, lm = [], []
+    for _ in range(draws):
+        noise = rng.normal(0.0, noise_px, exact.shape)
+        d = np.zeros(x_true.points.size)
+        d[active] = np.linalg.lstsq(J, (noise / sigma_model).ravel(), rcond=None)[0][:k]
+        linear.append(align_similarity(x_true.points + d.reshape(-1, 3), x_true.points).rms)
+        noisy = TurntableModel(m.ipoint, m.iframe, exact + noise, n_points=m.n_points, n_frames=m.n_frames,
+                               motion=m.motion, projection=m.projection, sqrt_info=m.sqrt_info,
+                               point_active=m.point_active, frame_active=m.frame_active,
+                               global_active=m.global_active)
+        fit = solve(noisy, x_true, SolveOptions(solver="schur", reject_sigma=None, max_iterations=200))
+        lm.append(align_similarity(fit.params.points, x_true.points).rms)
+    rms = lambda a: float(np.sqrt(np.mean(np.square(a))))
+    return {"bound": predicted_rms(res, sim.truth, noise_px), "linear_rms": rms(linear), "lm_rms": rms(lm),
+            "lm_median": float(np.median(lm)), "linear_median": float(np.median(linear))}
+
+
+def bounds(args) -> None:
+    """The sphere test's Cramér-Rao bounds against DESIGN.md's table and the scatter over draws."""
+    print("| motion | Δθ | σ px | DESIGN.md | bound (RMS) | linearised: RMS | median | LM from the truth: RMS | median |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for mode, step, noise in args.cases:
+        quoted = DESIGN_SPHERE.get((mode, noise), {}).get(int(step), "")
+        r = bound_scatter(mode, step, noise, args.draws)
+        print(f"| {mode} | {step:g}° | {noise:g} | {quoted} | {r['bound']:.3g} | {r['linear_rms']:.3g} | "
+              f"{r['linear_median']:.3g} | {r['lm_rms']:.3g} | {r['lm_median']:.3g} |", flush=True)
+
+
+def bound_case(text: str) -> tuple:
+    mode, step, noise = text.split(":")
+    return mode, float(step), float(noise)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -654,11 +703,16 @@ def main(argv=None) -> int:
     o.add_argument("--seeds", type=int, default=5)
     o.add_argument("--workflows", nargs="+", choices=tuple(OUTLIER_SCENES), default=list(OUTLIER_SCENES))
     o.add_argument("--json", default="/tmp/robustness_outliers.json")
+    b = sub.add_parser("bounds", help="the sphere test's Cramér-Rao bounds against the scatter over draws")
+    b.add_argument("--draws", type=int, default=300)
+    b.add_argument("--cases", type=bound_case, nargs="+", metavar="MODE:STEP:SIGMA",
+                   default=[bound_case(c) for c in ("free:1:0.1", "free:1:0.5", "free:2:0.5", "free:4:0.5",
+                                                    "turntable:1:0.5", "turntable:4:0.5")])
     r = sub.add_parser("report", help="markdown tables and figures from the JSON files")
     r.add_argument("--envelope")
     r.add_argument("--outliers")
     args = ap.parse_args(argv)
-    {"envelope": envelope, "outliers": outliers, "report": report}[args.command](args)
+    {"envelope": envelope, "outliers": outliers, "report": report, "bounds": bounds}[args.command](args)
     return 0
 
 

@@ -28,6 +28,7 @@ guess, refined): recovered angle steps against those of Oxford's camera matrices
 reprojection error, figure ``docs/images/scan_dino.png``.
 
     .venv/bin/python bench/scan.py dinosaur --figure docs/images/scan_dino.png
+    .venv/bin/python bench/scan.py dinosaur --markdown      # the table of docs/turntable-scan.md
 """
 
 from __future__ import annotations
@@ -196,7 +197,7 @@ def dinosaur(args):
            "step_difference_max": float(np.abs(steps - truth_steps).max()),
            "total_turn_deg": float(sign * (res.angles_deg()[-1] - res.angles_deg()[0])),
            "oxford_total_turn_deg": float(truth_steps.sum())}
-    print(json.dumps(out, indent=1))
+    print(dinosaur_table(out) if args.markdown else json.dumps(out, indent=1))
     if args.figure:
         used = res.points_xyz
         fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
@@ -210,6 +211,24 @@ def dinosaur(args):
         fig.tight_layout()
         fig.savefig(args.figure, dpi=90)
     return out
+
+
+def dinosaur_table(out: dict) -> str:
+    """docs/turntable-scan.md's dinosaur table from :func:`dinosaur`'s numbers (the third column
+    only where this bench measures Oxford's side)."""
+    rows = [("angle step, mean ± std over 35 steps", f"{out['steps_mean']:.3f}° ± {out['steps_std']:.3f}°",
+             f"{out['oxford_steps_mean']:.3f}° ± {out['oxford_steps_std']:.3f}°"),
+            ("per-step difference, RMS / max", f"{out['step_difference_rms']:.3f}° / {out['step_difference_max']:.2f}°", ""),
+            ("total turn, frame 0 to 35", f"{out['total_turn_deg']:.2f}°", f"{out['oxford_total_turn_deg']:.2f}°"),
+            ("median / RMS reprojection error", f"{out['median_error_px']:.3f} px / {out['rms_px']:.3f} px", ""),
+            ("points reconstructed", f"{out['points']} of {out['tracks']} tracks ({out['tracks_rejected']} rejected "
+             f"as whole tracks, {out['tracks'] - out['points'] - out['tracks_rejected']} left with too few "
+             "observations)", ""),
+            ("observations rejected (3σ)", f"{out['rejected']} of {out['observations']}", ""),
+            ("focal length, tilt", f"{out['f_px']:.0f} px, {out['tilt_deg']:.1f}° "
+             f"({out['tilt_deg'] - 90:.0f}° above the table)", "")]
+    lines = ["| quantity | recovered | Oxford's camera matrices |", "| --- | --- | --- |"]
+    return "\n".join(lines + [f"| {a} | {b} | {c} |" for a, b, c in rows])
 
 
 def surface_distance(shape: dict, xyz: np.ndarray) -> np.ndarray:
@@ -424,6 +443,7 @@ def main(argv=None):
     t.add_argument("--json", default=None)
     d = sub.add_parser("dinosaur")
     d.add_argument("--figure", default=None)
+    d.add_argument("--markdown", action="store_true", help="print docs/turntable-scan.md's table, not JSON")
     r = sub.add_parser("turn360")
     r.add_argument("seq")
     r.add_argument("--figure", default=None)

@@ -9,7 +9,7 @@ angle per frame) is run beside it. Errors are RMS over the points, 3D after the 
     .venv/bin/python bench/sphere_experiments.py --seeds 5 --figures docs/images --table out.md
 
 Writes ``scan_sphere_fig9.png``, ``scan_sphere_fig10.png``, ``scan_sphere_fig11.png`` and a markdown
-table (final error, Cramér-Rao bound where DESIGN.md gives one, iterations).
+table (final error, the Cramér-Rao bound from the Fisher information at the truth, iterations).
 """
 
 from __future__ import annotations
@@ -27,11 +27,9 @@ import numpy as np  # noqa: E402
 
 from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
 from reconstruct.features.tracks import Tracks  # noqa: E402
+from robustness import predicted_rms  # noqa: E402  (bench/robustness.py, beside this script)
 from turntable_sim.presets import simulate  # noqa: E402
 
-# DESIGN.md: Cramér-Rao bound on the 3D RMS after similarity, 8 frames, camera known
-CRB = {("free", 0.5): {1: 13.5, 2: 6.5, 4: 2.5, 8: 1.1}, ("free", 0.1): {1: 2.7, 2: 1.2, 4: 0.5, 8: 0.2},
-       ("turntable", 0.5): {1: 7.1, 2: 3.5, 4: 1.8, 8: 0.9}}
 SIGMAS = (0.0, 0.5, 1.0, 2.0)
 STEPS = (1.0, 2.0, 4.0, 8.0)
 FRAMES = (5, 8, 16, 32)
@@ -56,7 +54,9 @@ def run_case(mode, sigma, step, frames, seed, preset="szeliski93-sphere", metric
                       truth_points=np.array(T["points"]))
     if res.model is None:
         raise RuntimeError(f"{mode} sigma {sigma} step {step} frames {frames} seed {seed}: {res.message}")
-    return res.history, res.to_json()
+    js = res.to_json()
+    js["bound"] = predicted_rms(res, T, sigma) if sigma > 0 else 0.0
+    return res.history, js
 
 
 def curve(histories, key):
@@ -125,11 +125,11 @@ def table(cases) -> str:
         its = np.median([r[1]["iterations"] for r in runs])
         to5 = iterations_to([r[0] for r in runs], "err3d_similarity")
         accepted = np.median([accepted_steps(r[0]) for r in runs])
-        crb = CRB.get((mode, sigma), {}).get(int(step)) if frames == 8 else None
+        crb = np.sqrt(np.mean([r[1]["bound"] ** 2 for r in runs]))
         flagged = sorted({r[1]["status"] for r in runs} - {"ok"})
         usable = sum(r[1]["usable"] for r in runs)
         rows.append(f"| {mode} | {sigma:g} | {step:g}° | {frames} | {err:.3g} | "
-                    f"{'' if crb is None else crb} | {rms:.3g} | {its:g} ({to5:g}) | {accepted:g} | {usable}/{len(runs)}"
+                    f"{crb:.3g} | {rms:.3g} | {its:g} ({to5:g}) | {accepted:g} | {usable}/{len(runs)}"
                     + (f" ({', '.join(flagged)})" if flagged else "") + " |")
     return "\n".join(rows)
 

@@ -36,11 +36,13 @@ def test_boofcv_hand_held_calibration(observations):
     res = calibrate(observations, CalibrationOptions(motion="free", estimate_pp=True, distortion="k1k2"))
     assert res.usable, res.message
     js = res.to_json()
-    # no reference intrinsics exist for this set (PROVENANCE.txt); an independent OpenCV calibration
-    # of the same photos gave f ~454 px, cx ~317, cy ~240: 5 % and 20 px are far outside both
-    # methods' standard deviations yet catch a wrong model or labelling
-    assert js["f_px"] == pytest.approx(454.0, rel=0.05)
-    assert abs(js["cx"] - 317.0) < 20 and abs(js["cy"] - 240.0) < 20
+    # no reference intrinsics exist for this set (PROVENANCE.txt); OpenCV's own findCirclesGrid +
+    # calibrateCamera on the same photos (bench/calibration.py boofcv, 2026-12-20) gives f 442.3 /
+    # 447.2 px (default / tuned blob detector), cx 315.0 / 317.2, cy 246.6 / 245.3 (ours: 449.6,
+    # 318.0, 245.5): 4 % and 20 px are far outside both methods' standard deviations (~1 px) yet
+    # catch a wrong model or labelling
+    assert js["f_px"] == pytest.approx(445.0, rel=0.04)
+    assert abs(js["cx"] - 316.0) < 20 and abs(js["cy"] - 246.0) < 20
     assert js["rms_px"] < 1.0  # real detections on 640x480 JPEGs: about 0.5 px
     assert np.isfinite(js["sigma"]["f_px"]) and 0 < js["sigma"]["f_px"] < 10
 

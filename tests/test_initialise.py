@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from helpers_bench import robustness
 from reconstruct.geometry.align import align_similarity
 from reconstruct.scan.initialise import (INCOMPLETE, METHODS, factorise, observation_grid,
                                     initial_params, problem_inputs, relative_to_params,
@@ -15,8 +16,6 @@ from reconstruct.scan.sfm import Camera, compact
 from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 
-# DESIGN.md's Cramér-Rao bound on the 3D RMS (sphere test, turntable, sigma 0.5 px, 4 deg steps)
-CRB_TURNTABLE_05_4DEG = 1.8
 
 
 def truth_camera(T):
@@ -252,8 +251,9 @@ def test_noisy_tomasi_kanade_start_reaches_the_cramer_rao_bound():
         r = m.project(res.params) - m.uv
         sigmas.append(np.sqrt(np.sum(r ** 2) / (r.size - n_active)))
     rms_error = np.sqrt(np.mean(np.square(errors)))
+    crb = robustness.sphere_bound("turntable", 4.0, 0.5)      # 1.76: Fisher information at the truth
     # 3 draws of an RMS over 96 points scatter by ~+-40 %: the efficient estimate sits at the bound
-    assert 0.6 * CRB_TURNTABLE_05_4DEG < rms_error < 1.5 * CRB_TURNTABLE_05_4DEG, errors
+    assert 0.6 * crb < rms_error < 1.5 * crb, (errors, crb)
     # residual std per coordinate equals the injected 0.5 px (4 % = ~3 sampling errors of 3x1200 dof)
     np.testing.assert_allclose(np.mean(sigmas), 0.5, rtol=0.04)
 

@@ -5,6 +5,7 @@ convergence claim of figure 13b, and the known-calibration upgrade."""
 import numpy as np
 import pytest
 
+from helpers_bench import robustness
 from reconstruct.geometry.align import align_projective, align_similarity
 from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
                                reconstruct_segments, segment_problem_inputs, truth_errors)
@@ -137,7 +138,8 @@ def test_upgrade_with_noise_near_euclidean():
     e_dir = truth_errors(inp, direct.params, lt)["err3d_points"]
     # both are the free-motion ML estimate from different starts: the same minimum, to 1 %
     assert abs(e_ref - e_dir) < 0.01 * e_dir + 1e-6
-    assert e_ref < 3 * 0.5                    # the DESIGN bound at 4 deg, sigma 0.1 is 0.5; 3x margin
+    # within 3x the Cramér-Rao bound of this sphere (free motion, 4 deg, sigma 0.1: 0.54)
+    assert e_ref < 3 * robustness.sphere_bound("free", 4.0, 0.1, seed=5)
 
 
 def test_absolute_quadric_of_transformed_calibrated_cameras():

@@ -203,3 +203,23 @@ def test_a_track_is_dropped_when_its_rms_exceeds_three_sigma():
     # the others: 8 observations of unit Rayleigh noise, RMS per coordinate ~1 (chi_16 / 4, at most
     # ~1.5 over 60 tracks): far below 3
     assert np.flatnonzero(flagged).tolist() == [bad]
+
+
+def test_a_rejected_observation_comes_back_below_the_threshold():
+    """20 gross errors (10 px) in one frame drag the first fit (f, pose, that frame's angle): its
+    3-sigma pass takes some good observations with them. Once the gross ones are out, those fit
+    again and are taken back: the final mask is the rule at the final fit."""
+    sigma, n_points = 0.5, 150
+    noise = rayleigh_noise(n_points * 10, sigma, np.random.default_rng(5))
+    blank, truth, kw = turntable_scene(n_points, 10, 0)
+    gross = np.flatnonzero(blank.iframe == 3)[:20]
+    noise[gross, 0] += 10.0
+    model = masked_model(blank, blank.project(truth) + noise, sigma, "calibration", kw, truth)
+    first = solve(model, truth, SolveOptions(solver="schur", max_rejection_rounds=1))
+    norms = residual_norms_px(model, first.params)
+    below = first.rejected & (norms < PAPER_K * np.median(norms) / RAYLEIGH_MEDIAN)
+    assert below.sum() >= 3, below.sum()          # measured 7 below the threshold at the second fit
+    final = solve(model, truth, SolveOptions(solver="schur", max_rejection_rounds=3))
+    assert final.rejected[gross].all()
+    assert not final.rejected[below].any()
+    assert_is_the_rule(final, residual_norms_px(model, final.params))

@@ -11,27 +11,13 @@ The long sweeps (hundreds of scenes) live in bench/robustness.py.
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 
 from calib.calibrate import CalibrationOptions, calibrate, observe_images
 from calib.target import DotGrid
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("robustness", ROOT / "bench" / "robustness.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-robustness = _bench()
+from helpers_bench import robustness
 
 
 def _scene(workflow, **values):

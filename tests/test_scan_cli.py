@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+from helpers_bench import robustness
 from reconstruct.scan.cli import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, main
 from turntable_sim.cli import main as sim_main
 
@@ -41,7 +42,8 @@ def test_tracks_with_calibration_writes_every_output(seq, tmp_path, capsys):
     truth = json.loads((seq / "truth.json").read_text())
     # 0.1 deg: 96 points at 0.3 px noise give angles to a few hundredths of a degree
     np.testing.assert_allclose(scan["angles_deg"], truth["angles_deg"], atol=0.1)
-    assert scan["err3d"]["similarity"] < 2.0     # ~the 4-deg Cramér-Rao bound 1.8 x 0.3/0.5
+    # 2x the Cramér-Rao bound of this draw's sphere (turntable, 4 deg, sigma 0.3: 1.06)
+    assert scan["err3d"]["similarity"] < 2 * robustness.sphere_bound("turntable", 4.0, 0.3, seed=3)
     assert {"rms_px", "iterations", "history", "rejected", "points", "f_px"} <= set(scan)
     assert scan["history"][-1]["err3d_similarity"] == pytest.approx(scan["err3d"]["similarity"], rel=1e-6)
 

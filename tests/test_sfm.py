@@ -3,15 +3,13 @@
 import numpy as np
 import pytest
 
+from helpers_bench import robustness
 from reconstruct.geometry.align import align_similarity
 from reconstruct.scan.sfm import (NO_PARALLAX, Camera, SfmOptions, camera_in_front, reconstruct,
                              reflect_in_depth)
 from reconstruct.features.tracks import Tracks
 from turntable_sim.presets import simulate
 
-# DESIGN.md's Cramér-Rao bound on the 3D RMS after similarity (sphere test, 8 frames, camera known)
-CRB_TURNTABLE_05 = {1: 7.1, 2: 3.5, 4: 1.8, 8: 0.9}
-CRB_FREE_05 = {1: 13.5, 2: 6.5, 4: 2.5, 8: 1.1}
 
 
 def sim_case(preset="szeliski93-sphere", **overrides):
@@ -60,17 +58,17 @@ def test_free_motion_1deg_start_heading_for_depth_reversal_is_corrected():
     assert err3d(res, P) < 1e-3
 
 
-@pytest.mark.parametrize("mode,step,crb", [("turntable", 4, CRB_TURNTABLE_05[4]),
-                                           ("free", 4, CRB_FREE_05[4])])
-def test_error_over_seeded_draws_sits_at_the_cramer_rao_bound(mode, step, crb):
-    errors, sigmas = [], []
+@pytest.mark.parametrize("mode,step", [("turntable", 4), ("free", 4)])
+def test_error_over_seeded_draws_sits_at_the_cramer_rao_bound(mode, step):
+    errors, sigmas, bounds = [], [], []
     for seed in range(4):
-        tracks, camera, _, P, _ = sim_case(seed=seed, noise=0.5, step_deg=step)
+        tracks, camera, T, P, _ = sim_case(seed=seed, noise=0.5, step_deg=step)
         res = reconstruct(tracks, camera, SfmOptions(mode=mode, reject_sigma=None), truth_points=P)
         assert res.usable, res.message
         errors.append(err3d(res, P))
         sigmas.append(sigma_hat_px(res))
-    rms_error = np.sqrt(np.mean(np.square(errors)))
+        bounds.append(robustness.predicted_rms(res, T, 0.5))   # Fisher information at the truth
+    rms_error, crb = np.sqrt(np.mean(np.square(errors))), np.sqrt(np.mean(np.square(bounds)))
     # 4 draws of an RMS over 96 points: the RMS of 4 squared errors scatters by ~+-35 %; an
     # efficient estimator sits at the bound, so allow 0.6-1.5x
     assert 0.6 * crb < rms_error < 1.5 * crb, (errors, crb)
@@ -137,7 +135,7 @@ def test_outliers_are_rejected_and_dropouts_tolerated():
     # every gross outlier (10-50 px) is rejected; few inliers go with them (3-sigma: ~1 % of them)
     assert set(outlier_rows) <= set(rejected_rows)
     assert len(rejected_rows) < len(outlier_rows) + 0.03 * len(tracks)
-    assert err3d(res, P) < 2 * CRB_TURNTABLE_05[4]
+    assert err3d(res, P) < 2 * robustness.sphere_bound("turntable", 4.0, 0.5)
 
 
 def _negative_twin(model, params):

@@ -342,8 +342,9 @@ def test_progress_bar_goes_to_stderr(capsys):
 
 def test_score_of_a_known_corruption_of_the_truth_is_that_corruption():
     """Four true tracks over six frames, 50 px apart; found: track 0 with a known offset and
-    jitter, track 1 switching onto track 2 for its last two frames, a spurious track, track 3 not
-    found. Every field of the score is worked out by hand from that."""
+    jitter, track 1 switching onto track 2 for its last two frames, a spurious track, one on track
+    3 for only half its frames (no majority: it follows nothing). Every field of the score is worked
+    out by hand from that."""
     f = np.arange(6)
     true_uv = {k: np.c_[20.0 + 50 * k + 2.0 * f, 40.0 + 0.5 * f] for k in range(4)}
     truth = Tracks(np.tile(f, 4), np.repeat(np.arange(4), 6), np.concatenate([true_uv[k] for k in range(4)]))
@@ -351,10 +352,12 @@ def test_score_of_a_known_corruption_of_the_truth_is_that_corruption():
     offset_track = true_uv[0] + [0.3, 0.4] + jitter               # errors (0.4 | 0.2, 0.4) px
     switching = np.where((f >= 4)[:, None], true_uv[2], true_uv[1])
     spurious = np.c_[1000.0 + f, 1000.0 + f]
-    found = Tracks(np.tile(f, 3), np.repeat([10, 11, 12], 6), np.concatenate([offset_track, switching, spurious]))
+    half = np.where((f < 3)[:, None], true_uv[3], spurious + 500.0)
+    found = Tracks(np.tile(f, 4), np.repeat([10, 11, 12, 13], 6),
+                   np.concatenate([offset_track, switching, spurious, half]))
     score = score_tracks(found, truth)
-    assert (score.n_found, score.n_matched, score.n_true) == (3, 2, 4)
-    assert score.fraction_tracked == 0.5            # tracks 0 and 1; 2 only by a minority of 11
+    assert (score.n_found, score.n_matched, score.n_true) == (4, 2, 4)
+    assert score.fraction_tracked == 0.5            # tracks 0 and 1; 2 and 3 only by minorities
     assert score.n_wrong_obs == 2                   # track 11's two frames on track 2
     assert score.mean_length == 6.0
     # rms over the 10 observations on their true point: 3 x (0.4^2 + 0.4^2) + 3 x (0.2^2 + 0.4^2)

@@ -4,6 +4,9 @@ A reported quantity ``y(x)`` of the active parameters ``x`` (tangent coordinates
 ``g^T C g`` with ``g = dy/dx`` and ``C`` the engine's :class:`reconstruct.engine.result.Covariance`
 (whitened residuals of unit variance), times the square of the estimated noise. Used by the
 calibration (calib.json's ``sigma``) and turntable SfM (scan.json's ``sigma``).
+
+The yardstick of accuracy, :func:`rms_bound_after_similarity`, is the Cramér-Rao bound on the 3D
+error after a similarity alignment, from the Fisher information at the truth (tests and benches).
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from reconstruct.geometry import cameras
-from reconstruct.geometry.model import TurntableModel
+from reconstruct.geometry.model import TurntableModel, dense_jacobian
 from reconstruct.geometry.problem import Params, block_slices
 from reconstruct.geometry.rotations import tilt_deg_gradient
 
@@ -153,3 +156,45 @@ def angle_about_axis_gradient_deg(rotvec: np.ndarray, axis: np.ndarray) -> np.nd
     a_x_phi = np.cross(axis, phi)
     row = axis - 0.5 * a_x_phi + coef[:, None] * np.cross(a_x_phi, phi)
     return np.degrees(2.0 * row)
+
+
+# -- the Cramér-Rao yardstick of a reconstruction --------------------------------------------------------
+
+def similarity_basis(points_xyz: np.ndarray) -> np.ndarray:
+    """``(3n, 7)`` first-order motions of the points ``points_xyz (n, 3)`` under a similarity:
+    3 shifts, 3 rotations about the centroid, 1 scale about the centroid."""
+    centred = points_xyz - points_xyz.mean(0)
+    cols = [np.tile(e, len(points_xyz)) for e in np.eye(3)]
+    cols += [np.cross(e, centred).ravel() for e in np.eye(3)]
+    cols.append(centred.ravel())
+    return np.stack(cols, axis=1)
+
+
+def rms_bound_after_similarity(model: TurntableModel, params_true: Params, noise_px: float) -> float:
+    """Cramér-Rao bound on the 3D RMS point error after the best similarity alignment (first order).
+
+    The Fisher information of ``model``'s active parameters at the truth ``params_true`` (the
+    whitened Jacobian, rescaled from the model's stated sigma to the true Gaussian ``noise_px``) is
+    inverted (pseudo-inverse: any gauge left free costs nothing) and the point block's covariance is
+    projected onto the motions no similarity makes: what remains after the least-squares similarity
+    fit of the estimate to the truth is gauge-invariant, so the bound does not depend on which
+    parameters fix the gauge. Returns ``sqrt(E |Q dP|^2 / n)`` over the ``n`` points.
+
+    Parameters
+    ----------
+    model : TurntableModel with the solve's observations, masks and whitening (isotropic points).
+    params_true : Params, the truth in the model's parametrisation.
+    noise_px : float, the standard deviation of the true noise per image coordinate, pixels.
+    """
+    J = dense_jacobian(model, params_true)
+    sigma_model = 1.0 / model.sqrt_info[0, 0, 0]
+    info = J.T @ J * (sigma_model / max(noise_px, 1e-12)) ** 2
+    cov = np.linalg.pinv(info, rcond=1e-12, hermitian=True)
+    n = model.n_points
+    active = model.point_active.ravel()
+    k = int(active.sum())
+    cov_points = np.zeros((3 * n, 3 * n))
+    cov_points[np.ix_(active, active)] = cov[:k, :k]
+    B = similarity_basis(params_true.points)
+    Q = np.eye(3 * n) - B @ np.linalg.pinv(B)
+    return float(np.sqrt(max(np.trace(Q @ cov_points @ Q), 0.0) / n))
