@@ -325,9 +325,12 @@ def test_scan_report_renders_and_aligns_truth(tmp_path):
     out = tmp_path / "rep"
     report = load_strict_json(out / "report.json")
     ids = [f["id"] for f in report["figures"]]
-    assert ids == ["scan_side", "scan_top", "scan_cameras", "scan_tracks", "scan_convergence",
-                   "scan_frame_rms", "scan_residual_histogram", "scan_residual_vectors", "scan_angles"]
-    assert img_sources(html_path.read_text()) == [f["file"] for f in report["figures"]]
+    assert ids == ["scan_side", "scan_top", "scan_cameras", "scan_view3d", "scan_tracks",
+                   "scan_convergence", "scan_frame_rms", "scan_residual_histogram",
+                   "scan_residual_vectors", "scan_angles"]
+    assert img_sources(html_path.read_text()) == [f["file"] for f in report["figures"]
+                                                  if f["file"].endswith(".png")]
+    assert '<iframe src="view3d.html"' in html_path.read_text()
     # the estimate is an exact similarity of the truth, so the displayed truth lands on it
     assert report["figures"][0]["data"]["truth_rms"] < 1e-9 * 50
     for view in ("side", "top", "cameras"):
@@ -339,6 +342,32 @@ def test_scan_report_renders_and_aligns_truth(tmp_path):
     img = cv2.imread(str(out / "scan_cameras.png"))
     red = np.sum((img[..., 2] > 200) & (img[..., 1] < 60) & (img[..., 0] < 60))
     assert red > 20  # camera centres drawn
+
+
+def test_scan_report_colours_surface_and_table_plane(tmp_path):
+    scan, obs, segments, centres, truth = fake_scan()
+    xyz = np.array([p["xyz"] for p in scan["points"]])
+    colours = np.tile([230, 40, 40], (len(xyz), 1))            # red points
+    surface = (xyz[:4] + [0.0, 0.0, 0.5], np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]]), None)
+    # without a calibration the table plane's height is unknown: no disk
+    write_scan_report(tmp_path / "guess", scan, obs, point_colours=colours, surface=surface)
+    data = load_strict_json(tmp_path / "guess" / "report.json")["figures"][0]["data"]
+    assert data["table_z"] is None and data["disk_radius"] is None and data["unit"] == "arbitrary units"
+    # with one, at the table plane z = c_z, or under the object where that plane cuts it
+    calibrated = dict(scan, camera_source="calib.json")
+    write_scan_report(tmp_path / "calib", calibrated, obs, point_colours=colours, surface=surface)
+    report = load_strict_json(tmp_path / "calib" / "report.json")
+    data = report["figures"][0]["data"]
+    assert data["table_z"] == pytest.approx(min(scan["c"][2], xyz[:, 2].min()))
+    assert data["disk_radius"] > 0 and data["unit"] == "calibration units"
+    img = cv2.imread(str(tmp_path / "calib" / "scan_side.png"))
+    red = np.sum((img[..., 2] > 180) & (img[..., 1] < 90) & (img[..., 0] < 90))
+    assert red > 20                                          # the points in their colours
+    page = (tmp_path / "calib" / "view3d.html").read_text()
+    assert "mesh3d" in page and "rgb(230,40,40)" in page and "z (calibration units)" in page
+    assert "https://" not in page.split("<script")[1][:200]   # the library is inlined, not fetched
+    with pytest.raises(ValueError, match="point_colours"):
+        write_scan_report(tmp_path / "bad", scan, obs, point_colours=colours[:3])
 
 
 def test_bad_scan_input_raises(tmp_path):
@@ -437,9 +466,10 @@ def test_segment_scan_report_draws_segments_and_measures_across_the_line(tmp_pat
     report = load_strict_json(tmp_path / "rep" / "report.json")
     figures = {f["id"]: f["data"] for f in report["figures"]}
     # no point tracks: no point figures; the segment figures instead
-    assert list(figures) == ["scan_side", "scan_top", "scan_cameras", "scan_segments",
+    assert list(figures) == ["scan_side", "scan_top", "scan_cameras", "scan_view3d", "scan_segments",
                              "scan_convergence", "scan_segment_residuals", "scan_angles"]
-    assert img_sources(html_path.read_text()) == [f["file"] for f in report["figures"]]
+    assert img_sources(html_path.read_text()) == [f["file"] for f in report["figures"]
+                                                  if f["file"].endswith(".png")]
     # scan['rms_px'] is the perpendicular RMS computed independently: no mismatch note
     assert report["notes"] == []
     perp = figures["scan_segment_residuals"]["overall_rms_px"]

@@ -25,9 +25,10 @@ from test_report import dot_image, fake_calibration, fake_scan, fake_segment_sca
 from reconstruct.output.report import write_calibration_report, write_scan_report
 
 OUTPUT = Path(__file__).resolve().parent / "output" / "report_browser"
+#: --enable-unsafe-swiftshader: WebGL in software (the scan report's 3D view) without a GPU
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--remote-debugging-pipe"]
+                  "--enable-unsafe-swiftshader", "--remote-debugging-pipe"]
 #: seconds to wait for one DevTools answer; Chromium starts in 1-3 s here, a loaded CI box may be slower
 TIMEOUT_S = 60.0
 #: true when every <img> of the page finished loading with a decoded picture
@@ -123,14 +124,22 @@ class DevToolsPipe:
         self._log.close()
 
 
-def load_page(url: str, screenshot: Path, size=(1200, 2000)) -> dict:
+#: the 3D view drew: one plotly plot with its traces and a WebGL canvas
+PLOTLY_DRAWN_JS = ("(() => { const gd = document.querySelector('.js-plotly-plot'); return JSON.stringify({"
+                   "plots: document.querySelectorAll('.js-plotly-plot').length, traces: gd && gd._fullData "
+                   "? gd._fullData.map(t => t.type) : [], canvases: document.querySelectorAll('canvas')"
+                   ".length}); })()")
+
+
+def load_page(url: str, screenshot: Path, size=(1200, 2000), expression: str | None = None) -> dict:
     """Open ``url`` in a fresh headless Chromium, wait for the load event, and report.
 
     Returns
     -------
-    dict with ``images`` (number of <img>), ``broken`` (src of images that did not load) and
-    ``errors`` (console errors, uncaught exceptions, failed loads); the screenshot of the
-    ``size`` viewport (top of the page) is written to ``screenshot``.
+    dict with ``images`` (number of <img>), ``broken`` (src of images that did not load),
+    ``errors`` (console errors, uncaught exceptions, failed loads) and ``value`` (the JSON of
+    ``expression`` evaluated a second after the load, for pages that draw after it); the
+    screenshot of the ``size`` viewport (top of the page) is written to ``screenshot``.
     """
     chromium = chromium_path()
     with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
@@ -149,6 +158,12 @@ def load_page(url: str, screenshot: Path, size=(1200, 2000)) -> dict:
             state = json.loads(browser.send("Runtime.evaluate", {"expression": IMAGES_LOADED_JS,
                                                                  "returnByValue": True},
                                             session=session)["result"]["value"])
+            value = None
+            if expression is not None:
+                time.sleep(1.0)      # plotly draws on the next animation frames
+                value = json.loads(browser.send("Runtime.evaluate", {"expression": expression,
+                                                                     "returnByValue": True},
+                                                session=session)["result"]["value"])
             shot = browser.send("Page.captureScreenshot", {"format": "png"}, session=session)
             screenshot.parent.mkdir(parents=True, exist_ok=True)
             screenshot.write_bytes(base64.b64decode(shot["data"]))
@@ -166,7 +181,7 @@ def load_page(url: str, screenshot: Path, size=(1200, 2000)) -> dict:
             errors.append("log: " + p["entry"].get("text", "") + " " + p["entry"].get("url", ""))
         elif e.get("method") == "Network.loadingFailed":
             errors.append("network: " + p.get("errorText", ""))
-    return {"images": state["n"], "broken": state["broken"], "errors": errors}
+    return {"images": state["n"], "broken": state["broken"], "errors": errors, "value": value}
 
 
 needs_chromium = pytest.mark.skipif(
@@ -203,9 +218,37 @@ def test_reports_open_cleanly_in_headless_chromium():
                                       segment_observations=lines[2]),
     }
     for name, html_path in pages.items():
-        n_figures = len(json.loads((html_path.parent / "report.json").read_text())["figures"])
+        n_figures = sum(f["file"].endswith(".png") for f in
+                        json.loads((html_path.parent / "report.json").read_text())["figures"])
         seen = load_page(html_path.as_uri(), OUTPUT / f"{name}_screenshot.png")
         assert seen["images"] == n_figures, name
         assert seen["broken"] == [], name
         assert seen["errors"] == [], name
         assert (OUTPUT / f"{name}_screenshot.png").stat().st_size > 10_000  # a real picture
+
+
+@needs_chromium
+def test_scan_3d_view_draws_offline(tmp_path):
+    """The scan report's 3D view (plotly inlined, no network) loads without a console error and
+    draws its points and surface with WebGL: red points appear in the screenshot."""
+    import cv2
+    import numpy as np
+
+    scan, obs, segments, centres, truth = fake_scan()
+    xyz = np.array([p["xyz"] for p in scan["points"]])
+    colours = np.tile([230, 30, 30], (len(xyz), 1))
+    surface = (xyz[:4], np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]]), None)
+    html_path = write_scan_report(tmp_path / "rep", dict(scan, camera_source="calib.json"), obs,
+                                  point_colours=colours, surface=surface)
+    shot = OUTPUT.parent / "report_browser_view3d.png"
+    seen = load_page((html_path.parent / "view3d.html").as_uri(), shot, size=(900, 700),
+                     expression=PLOTLY_DRAWN_JS)
+    assert seen["errors"] == []
+    assert seen["value"]["plots"] == 1 and seen["value"]["canvases"] > 0
+    assert seen["value"]["traces"] == ["mesh3d", "scatter3d", "scatter3d", "scatter3d"]
+    img = cv2.imread(str(shot))
+    red = np.sum((img[..., 2] > 180) & (img[..., 1] < 90) & (img[..., 0] < 90))
+    assert red > 30, "no red points drawn"
+    # and the report page itself frames the view (its own images load as before)
+    page = load_page(html_path.as_uri(), tmp_path / "page.png")
+    assert page["errors"] == [] and page["broken"] == []

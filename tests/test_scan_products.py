@@ -117,3 +117,41 @@ def test_colmap_text_round_trips_through_pycolmap(scans, tmp_path):
     for pid, p in rec.points3D.items():
         np.testing.assert_array_equal(again.points3D[pid].xyz, p.xyz)
         np.testing.assert_array_equal(again.points3D[pid].color, p.color)
+
+
+def test_surface_masks_and_loop_in_the_outputs(scans, seq):
+    out = scans["relative"]
+    scan = json.loads((out / "scan.json").read_text())
+    surface = scan["surface"]
+    assert surface["method"] == "visual_hull" and surface["watertight"] and surface["silhouettes"] == "segmented"
+    mesh = trimesh.load(out / "mesh.ply")
+    assert mesh.is_watertight and len(mesh.faces) == surface["faces"]
+    assert np.asarray(mesh.visual.vertex_colors).shape == (len(mesh.vertices), 4)
+    # the hull of a sphere of diameter 100 seen from 45 deg above: its equator is the sphere's
+    # (the scan's frame is the truth's: the camera is known) to a few % of the radius
+    r = np.linalg.norm(mesh.vertices, axis=1)
+    equator = np.abs(mesh.vertices[:, 2]) < 15
+    assert np.percentile(np.abs(r[equator] - 50.0), 90) < 2.5
+    ns = json.loads((out / "transforms.json").read_text())
+    for frame in ns["frames"]:
+        assert (out / frame["mask_path"]).is_file()
+    assert len(list((out / "masks").iterdir())) == 36
+    # the turn passes 360 deg: blobs seen again are merged into their first track
+    loop = scan["loop"]
+    assert loop["tracks_merged"] > 20 and loop["frames_matched"] > 0
+    assert abs(loop["closing_error_deg"]) < 2.0
+
+
+def test_given_masks_are_used(scans, seq, tmp_path):
+    out = tmp_path / "given"
+    assert main([str(seq), "--out", str(out), "--calibration", str(seq / "truth.json"), "--quiet",
+                 "--masks", str(scans["relative"] / "masks")]) == EXIT_OK
+    assert json.loads((out / "scan.json").read_text())["surface"]["silhouettes"] == "given"
+
+
+def test_masks_of_the_wrong_count_are_refused(seq, tmp_path, capsys):
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "a.png").write_bytes((seq / "frame_000.png").read_bytes())
+    code = main([str(seq), "--out", str(tmp_path / "o"), "--calibration", str(seq / "truth.json"),
+                 "--masks", str(tmp_path / "m")])
+    assert code == EXIT_BAD_INPUT and "one per input image" in capsys.readouterr().err

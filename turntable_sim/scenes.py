@@ -180,6 +180,19 @@ class Shape:
         z = np.where(part == 0, rng.uniform(-h, h, n), np.where(part == 1, h, -h))
         return np.column_stack([rad * np.cos(phi), rad * np.sin(phi), z])
 
+    def surface_distance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance ``(n,)`` of points ``(n, 3)`` from the solid's surface (scene units)."""
+        p = np.asarray(points, float)
+        if self.kind == "sphere":
+            return np.abs(np.linalg.norm(p, axis=1) - self.size / 2.0)
+        half = (np.full(3, self.size / 2.0) if self.kind == "cube"
+                else np.array([self.size / 2.0, self.height / 2.0]))
+        q = np.abs(p) if self.kind == "cube" else np.column_stack(
+            [np.hypot(p[:, 0], p[:, 1]), np.abs(p[:, 2])])
+        d = q - half                       # a box (cube) or a rectangle in (radius, |z|) (can)
+        outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
+        return np.abs(outside + np.minimum(np.max(d, axis=1), 0.0))
+
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "size": float(self.size)}
         if self.kind == "can":

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from reconstruct.output.export import write_all
-from reconstruct.scan.outputs import scan_files
+from reconstruct.scan.loop import reconstruct_closed
+from reconstruct.scan.outputs import read_masks, scan_files
 from reconstruct.scan.initialise import INCOMPLETE, METHODS, initial_params, problem_inputs
 from reconstruct.scan.lines import (LineSfmOptions, LineTruth, build_model, ply_line_set,
                                reconstruct_segments, segment_problem_inputs)
@@ -148,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--copy-images", action="store_true",
                     help="copy the images into DIR/images for transforms.json (default: it names "
                          "them by their path relative to DIR)")
+    ap.add_argument("--masks", metavar="DIR",
+                    help="silhouettes, one image per input image in the same order (nonzero = "
+                         "object); default: segmented from the plain background")
     ap.add_argument("--quiet", action="store_true", help="no progress bars, no summary line")
     ap.add_argument("--verbose", action="store_true", help="one line per solve stage")
     return ap
@@ -391,9 +395,10 @@ def run(args) -> int:
         raise ValueError("--init quan-kanade factorises line segments: give --segments FILE")
     tracks, images, names = read_input(args)
     image_size = None if images is None else (images[0].shape[1], images[0].shape[0])
-    if args.copy_images and images is None:
-        raise ValueError("--copy-images needs a folder of images as INPUT")
+    if (args.copy_images or args.masks) and images is None:
+        raise ValueError("--copy-images and --masks need a folder of images as INPUT")
     camera, refine = choose_camera(args, image_size)
+    masks = read_masks(args.masks, len(names), image_size) if args.masks else None
     truth = read_json(args.truth, "--truth") if args.truth else None
     true_xyz = None if truth is None else truth_points(truth)
     extra = {}
@@ -422,7 +427,11 @@ def run(args) -> int:
         if not init.usable:
             return not_usable_start(init)
         start = init.params
-    result = reconstruct(tracks, camera, options, truth_points=true_xyz, start=start)
+    if start is None:          # the plain start closes the loop (reconstruct.scan.loop)
+        result, loop = reconstruct_closed(tracks, camera, options, truth_points=true_xyz,
+                                          images=images)
+    else:
+        result, loop = reconstruct(tracks, camera, options, truth_points=true_xyz, start=start), None
     if args.verbose:
         for k, s in enumerate(result.stages):
             print(f"{PROG}: stage {k}: {s['n_frames']} frames, {s['n_points']} points, "
@@ -433,16 +442,19 @@ def run(args) -> int:
               file=sys.stderr)
         return EXIT_NOT_USABLE
     image_paths = None if names is None else [Path(args.input) / name for name in names]
-    files = scan_files(result, out_dir, image_paths, copy_images=args.copy_images)
+    products = scan_files(result, out_dir, image_paths, copy_images=args.copy_images,
+                          masks=masks, loop=loop)
+    files = products.files
     for name, t in extra.items():
         files[name] = tracks_csv_text(t)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_all(out_dir, files)
     if args.report:
         from reconstruct.output.report import write_scan_report
-        scan = {k: v for k, v in result.to_json().items() if v is not None}
+        scan = {k: v for k, v in products.scan.items() if v is not None}
         write_scan_report(args.report, scan, result.observations(),
-                          camera_centres_in_obj=result.camera_centres_in_obj(), truth=report_truth)
+                          camera_centres_in_obj=result.camera_centres_in_obj(), truth=report_truth,
+                          point_colours=products.colours, surface=products.report_surface())
     if not args.quiet:
         print(summary(result.to_json()), file=sys.stderr)
     return EXIT_OK

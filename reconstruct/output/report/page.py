@@ -44,7 +44,8 @@ OK_STATUSES = ("converged", "max_iterations", "ok")
 
 
 def render_html(report: dict) -> str:
-    """The HTML page of a report description (no scripts, images by relative links)."""
+    """The HTML page of a report description (no scripts; images, and a figure that is an HTML
+    page such as the scan's 3D view, by relative links)."""
     esc = html.escape
     status = report.get("status")
     parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
@@ -74,8 +75,11 @@ def render_html(report: dict) -> str:
                          f"{truth_cell}</tr>")
         parts.append("</table>")
     for fig in report.get("figures", []):
-        parts.append(f'<h2 id="{esc(fig["id"])}">{esc(fig["title"])}</h2><figure>'
-                     f'<img src="{esc(fig["file"])}" alt="{esc(fig["title"])}">'
+        shown = (f'<iframe src="{esc(fig["file"])}" title="{esc(fig["title"])}" '
+                 'style="width:100%;height:660px;border:1px solid #eee"></iframe>'
+                 if fig["file"].endswith(".html") else
+                 f'<img src="{esc(fig["file"])}" alt="{esc(fig["title"])}">')
+        parts.append(f'<h2 id="{esc(fig["id"])}">{esc(fig["title"])}</h2><figure>{shown}'
                      f"<figcaption>{esc(fig['caption'])}</figcaption></figure>")
     parts.append(f'<p style="color:#888;font-size:0.8em">written by {esc(GENERATOR)}; the numbers '
                  "behind every figure are in <a href=\"report.json\">report.json</a>.</p>")
