@@ -65,16 +65,20 @@ def _real(name):
 
 
 def test_boofcv_chessboard_13_of_13(tmp_path, capsys):
+    """The contract: calibrate-camera DIR --target chessboard --grid 4x6 --pitch 30mm --motion free
+    --model opencv --out calib.json."""
     folder = _real("Sony_DSC-HX5V_Chess")
     out = tmp_path / "calib.json"
     code, err = _run(capsys, folder, "--target", "chessboard", "--grid", "4x6", "--pitch", "30mm",
-                     "--motion", "free", "--estimate-pp", "--distortion", "k1k2", "--out", out)
+                     "--motion", "free", "--model", "opencv", "--out", out)
     assert code == 0, err
     calib = json.loads(out.read_text())
     assert calib["frames_used"] == 13 and calib["frame_status"] == ["found"] * 13
-    # BoofCV's own calibration (intrinsic.yaml): fx 701.01, fy 698.65; ours (square pixels) gave
-    # 701.6 +- 1.3 px; the principal point needs fx != fy (issue 15 item 1), so it is not checked
-    assert abs(calib["f_px"] - 700.0) < 5.0, calib["f_px"]
+    assert calib["target"] == "chessboard" and calib["model"] == "OPENCV"
+    # BoofCV's own calibration (intrinsic.yaml, radial k1 k2 only): fx 701.01, fy 698.65; ours with
+    # OpenCV's model (tangential terms too) gave fx 707.1, fy 705.2 (0.9 % higher), cx 310.1,
+    # cy 242.1 against 308.5, 246.8; 2 % bounds the focal lengths
+    assert abs(calib["fx"] / 701.01 - 1) < 0.02 and abs(calib["fy"] / 698.65 - 1) < 0.02, calib
 
 
 def test_boofcv_circle_grid_6_of_6_with_findcirclesgrid(tmp_path, capsys):
