@@ -542,7 +542,7 @@ def main(argv=None) -> int:
         "### Against pycolmap (C++ Ceres)\n\n"
         f"pycolmap's synthetic dataset ({COLMAP_FRAMES} images of one SIMPLE_PINHOLE camera, every "
         "point seen in all of them; 0.5 px image noise, poses and points perturbed), written as a BAL "
-        "file and solved by `reconstruct.bal` + `schur` with intrinsics fixed and the first two "
+        "file and solved by `reconstruct.engine.bal` + `schur` with intrinsics fixed and the first two "
         "cameras fixed (the gauge), and by pycolmap 4.2.1's bundle adjuster on the same model with "
         "the same gauge (Ceres SPARSE_SCHUR, 1 thread); "
         f"{COLMAP_ITERATIONS} LM iterations each, tolerances 0, seconds per iteration over those "
