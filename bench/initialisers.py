@@ -30,8 +30,11 @@ import numpy as np
 
 from reconstruct.geometry.align import align_similarity
 from reconstruct.scan.initialise import initial_params
-from reconstruct.scan.lines import LineSfmOptions, build_model, reconstruct_segments, segment_problem_inputs
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.scan.inputs import build_model, segment_problem_inputs
+from reconstruct.scan.lines import LineSfmOptions, reconstruct_segments
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.sfm import reconstruct
 from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 

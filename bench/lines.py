@@ -32,13 +32,13 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from reconstruct.scan.initialise import initial_params  # noqa: E402
-from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, detect_sequence,  # noqa: E402
-                               label_with_truth, match_segments, point_to_line_3d,
-                               reconstruct_segments, segment_problem_inputs,
-                               segments_from_point_pairs)
+from reconstruct.features.segments import detect_sequence, label_with_truth, match_segments  # noqa: E402
+from reconstruct.geometry.line_align import align_to_lines, point_to_line_3d  # noqa: E402
+from reconstruct.scan.inputs import build_model, segment_problem_inputs, segments_from_point_pairs  # noqa: E402
+from reconstruct.scan.lines import LineSfmOptions, LineTruth, reconstruct_segments  # noqa: E402
 from reconstruct.scan.projective import (euclidean_from_projective, reconstruct_projective,  # noqa: E402
                                     upgrade_known_calibration, upgrade_right_angles)
-from reconstruct.scan.sfm import Camera  # noqa: E402
+from reconstruct.geometry.rig import Camera  # noqa: E402
 from reconstruct.features.tracks import Segments, Tracks  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 

@@ -57,13 +57,16 @@ from calib.calibrate import CalibrationOptions, GridObservations, calibrate  # n
 from calib.grid import track_grid  # noqa: E402
 from calib.target import DotGrid  # noqa: E402
 from reconstruct.engine import SolveOptions, solve  # noqa: E402
+from reconstruct.features.tracks import Tracks  # noqa: E402
 from reconstruct.geometry.align import align_similarity  # noqa: E402
 from reconstruct.geometry.model import TurntableModel, dense_jacobian  # noqa: E402
 from reconstruct.geometry.problem import Params  # noqa: E402
+from reconstruct.geometry.rig import Camera  # noqa: E402
 from reconstruct.geometry.rotations import quat_from_rotvec  # noqa: E402
 from reconstruct.geometry.uncertainty import rms_bound_after_similarity  # noqa: E402
-from reconstruct.scan.sfm import Camera, SfmOptions, ambiguous, reconstruct  # noqa: E402
-from reconstruct.features.tracks import Tracks  # noqa: E402
+from reconstruct.scan.depth import ambiguous  # noqa: E402
+from reconstruct.scan.options import SfmOptions  # noqa: E402
+from reconstruct.scan.sfm import reconstruct  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 
 WORKFLOWS = ("calibration", "turntable", "free")

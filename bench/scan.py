@@ -54,7 +54,9 @@ from reconstruct.engine import SolveOptions, solve  # noqa: E402
 from reconstruct.geometry.model import TurntableModel, look_at, recommended_masks  # noqa: E402
 from reconstruct.geometry.problem import Params  # noqa: E402
 from reconstruct.geometry.rotations import quat_from_matrix  # noqa: E402
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
+from reconstruct.geometry.rig import Camera  # noqa: E402
+from reconstruct.scan.options import SfmOptions  # noqa: E402
+from reconstruct.scan.sfm import reconstruct  # noqa: E402
 from reconstruct.features.tracks import Tracks  # noqa: E402
 
 

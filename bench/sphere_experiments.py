@@ -25,7 +25,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct  # noqa: E402
+from reconstruct.geometry.rig import Camera  # noqa: E402
+from reconstruct.scan.options import SfmOptions  # noqa: E402
+from reconstruct.scan.sfm import reconstruct  # noqa: E402
 from reconstruct.features.tracks import Tracks  # noqa: E402
 from robustness import predicted_rms  # noqa: E402  (bench/robustness.py, beside this script)
 from turntable_sim.presets import simulate  # noqa: E402

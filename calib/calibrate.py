@@ -48,6 +48,7 @@ from reconstruct.engine.loss import LOSSES
 from reconstruct.geometry.model import TurntableModel, dense_jacobian, recommended_masks
 from reconstruct.geometry.problem import Params, block_slices
 from reconstruct.geometry.rotations import quat_from_matrix, rz, tilt_deg_of_quat
+from reconstruct.geometry.status import MIRRORED, TOO_FEW_FRAMES, USABLE, Outcome
 from reconstruct.geometry.uncertainty import Gradient, derived_sigmas
 
 #: command-line projection names -> the model's (P2 = "scaled": s, eta; P1 = "pinhole": f, t_z)
@@ -101,7 +102,7 @@ class CalibrationOptions:
     max_iterations : int
         LM iterations per robust round.
     min_frames : int
-        Fewer frames with the grid found make the result ``"too few frames"``.
+        Fewer frames with the grid found make the result ``"too_few_frames"``.
     f_init_px : float or None
         Start focal length; None = from the homographies.
     solver : {"schur", "ceres", "auto"}
@@ -738,13 +739,13 @@ def cross_validation(observations: GridObservations, options: CalibrationOptions
 # -- the result -------------------------------------------------------------------------------------------
 
 @dataclass
-class CalibrationResult:
+class CalibrationResult(Outcome):
     """A calibration and everything it was made from (a report needs no recomputation).
 
     Attributes
     ----------
     status : str
-        ``"converged"`` / ``"max_iterations"`` (usable), ``"too few frames"``, or the engine's
+        ``"converged"`` / ``"max_iterations"`` (usable), ``"too_few_frames"``, or the engine's
         status of the last solve (``"failed"``, ``"degenerate"``, ...).
     message : str
     observations : GridObservations, the input.
@@ -792,8 +793,7 @@ class CalibrationResult:
 
     @property
     def usable(self) -> bool:
-        return self.engine is not None and self.engine.usable and self.status in ("converged",
-                                                                                   "max_iterations")
+        return self.engine is not None and self.engine.usable and self.status in USABLE
 
     @property
     def params(self) -> Params | None:
@@ -946,7 +946,7 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     Returns
     -------
     CalibrationResult
-        ``status`` says why when the result is not usable (``"too few frames"``, an engine status).
+        ``status`` says why when the result is not usable (``"too_few_frames"``, an engine status).
         Bad options raise ``ValueError``.
     """
     options = CalibrationOptions() if options is None else options
@@ -962,7 +962,7 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
         rejected = sum(str(st).startswith(REJECTED) for st in obs.status)
         why = (f" ({rejected} more rejected as no turntable turn of the frame before them: is an "
                "early image from another sequence or the grid moved on the table?)") if rejected else ""
-        return CalibrationResult("too few frames", f"the grid was found in {len(frames)} of "
+        return CalibrationResult(TOO_FEW_FRAMES, f"the grid was found in {len(frames)} of "
                                  f"{obs.n_images} images{why}, need at least {options.min_frames}",
                                  **base)
     sel = np.isfinite(obs.uv[frames, :, 0])
@@ -1015,7 +1015,7 @@ def calibrate(observations: GridObservations, options: CalibrationOptions | None
     if last.usable and not model.f_px(last.params) > 0:
         # the image of a plane is also fitted by the camera turned half round its axis with f < 0
         # (P1), or with the grid behind it (P2, eta < 0): a mirror solution, not a calibration
-        out.status = "mirrored"
+        out.status = MIRRORED
         out.message = (f"the solve ended at f = {model.f_px(last.params):.4g} px, the mirror image "
                        "of a camera (gross outliers can pull it there)")
     elif last.usable:

@@ -18,6 +18,7 @@ from calib.printable import write_target
 from calib.target import TARGET_KINDS, make_target, parse_dictionary, parse_grid, parse_length_mm
 from reconstruct.geometry.cameras import CAMERA_MODELS
 from reconstruct.engine.loss import LOSSES
+from reconstruct.geometry.status import TOO_FEW_FRAMES
 from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
 
 PROG = "calibrate-camera"
@@ -265,7 +266,7 @@ def run(args) -> int:
         for p, s in zip(paths, obs.status):
             print(f"{PROG}: {p.name}: {s}", file=sys.stderr)
     result = calibrate(obs, options)
-    if result.status == "too few frames":
+    if result.status == TOO_FEW_FRAMES:
         print(f"{PROG}: error: {result.message}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if not result.usable:

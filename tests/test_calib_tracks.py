@@ -6,6 +6,7 @@ import pytest
 
 from calib.calibrate import CalibrationOptions, GridObservations, calibrate
 from calib.target import DotGrid
+from reconstruct.geometry.status import TOO_FEW_FRAMES
 from turntable_sim.presets import simulate
 
 TARGET = DotGrid(7, 7, 19.0, 9.5)
@@ -111,7 +112,7 @@ def test_too_few_frames_is_a_status_not_an_exception():
     obs = _observations(truth)
     obs.uv[1:] = np.nan
     res = calibrate(obs, CalibrationOptions(min_frames=2))
-    assert res.status == "too few frames" and not res.usable
+    assert res.status == TOO_FEW_FRAMES and not res.usable
     assert "1 of 3" in res.message
 
 

@@ -10,7 +10,9 @@ import trimesh
 
 from reconstruct.output.export import (camera_to_world_opengl, colmap_text, export_files, hull_mesh_ply,
                                 nerfstudio_transforms, write_all)
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.sfm import reconstruct
 from reconstruct.features.tracks import Tracks
 from turntable_sim.presets import simulate
 

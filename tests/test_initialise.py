@@ -9,10 +9,11 @@ from reconstruct.geometry.align import align_similarity
 from reconstruct.scan.initialise import (INCOMPLETE, METHODS, factorise, observation_grid,
                                     initial_params, problem_inputs, relative_to_params,
                                     triangulate_points, triangulate_segments, turntable_angles)
-from reconstruct.scan.lines import (LineSfmOptions, build_model, reconstruct_segments,
-                              segment_problem_inputs)
+from reconstruct.scan.inputs import build_model, segment_problem_inputs
+from reconstruct.scan.lines import LineSfmOptions, reconstruct_segments
 from reconstruct.geometry.rotations import rz
-from reconstruct.scan.sfm import Camera, compact
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.stages import compact
 from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 

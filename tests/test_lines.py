@@ -4,12 +4,13 @@ error measures, reconstruction of the cube-lines scene against the truth, PLY li
 import numpy as np
 import pytest
 
-from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
-                               perpendicular_px, point_to_line_3d, reconstruct_segments,
-                               segment_problem_inputs, segments_from_point_pairs, truth_errors,
-                               write_ply_lines)
+from reconstruct.geometry.line_align import align_to_lines, point_to_line_3d
+from reconstruct.output.ply_lines import write_ply_lines
+from reconstruct.scan.inputs import (build_model, perpendicular_px, segment_problem_inputs, segments_from_point_pairs)
+from reconstruct.scan.lines import LineSfmOptions, LineTruth, reconstruct_segments, truth_errors
+from reconstruct.scan.starts import flat_start
 from reconstruct.geometry.model import dense_jacobian, plus_active
-from reconstruct.scan.sfm import Camera
+from reconstruct.geometry.rig import Camera
 from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 

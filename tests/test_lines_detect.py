@@ -5,8 +5,7 @@ sequence from images to tracked segments."""
 import numpy as np
 import pytest
 
-from reconstruct.scan.lines import (detect_segments, detect_sequence, label_with_truth, match_segments,
-                               merge_collinear)
+from reconstruct.features.segments import (detect_segments, detect_sequence, label_with_truth, match_segments, merge_collinear)
 from turntable_sim.presets import simulate
 
 
@@ -119,9 +118,10 @@ def test_nearly_coincident_wires_neither_pull_nor_mix():
 
 def test_rendered_cube_images_to_3d_segments():
     """The rendered cube preset, 8 frames: images -> LSD + ridge refit -> matching -> 3D."""
-    from reconstruct.scan.lines import (LineSfmOptions, align_to_lines, point_to_line_3d,
-                                   reconstruct_segments, segment_problem_inputs)
-    from reconstruct.scan.sfm import Camera
+    from reconstruct.geometry.line_align import align_to_lines, point_to_line_3d
+    from reconstruct.scan.inputs import segment_problem_inputs
+    from reconstruct.scan.lines import LineSfmOptions, reconstruct_segments
+    from reconstruct.geometry.rig import Camera
     sim = simulate("lines", "szeliski93-cube-lines", seed=1)
     t = sim.truth
     segs = match_segments(detect_sequence(sim.images, ridge=True))

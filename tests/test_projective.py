@@ -7,13 +7,15 @@ import pytest
 
 from helpers_bench import robustness
 from reconstruct.geometry.align import align_projective, align_similarity
-from reconstruct.scan.lines import (LineSfmOptions, LineTruth, align_to_lines, build_model, flat_start,
-                               reconstruct_segments, segment_problem_inputs, truth_errors)
+from reconstruct.geometry.line_align import align_to_lines
+from reconstruct.scan.inputs import build_model, segment_problem_inputs
+from reconstruct.scan.lines import LineSfmOptions, LineTruth, reconstruct_segments, truth_errors
+from reconstruct.scan.starts import flat_start
 from reconstruct.geometry.model import dense_jacobian, plus_active
 from reconstruct.scan.projective import (absolute_quadric, camera_matrices, euclidean_from_projective,
                                     projective_from_euclidean, projective_model, reconstruct_projective,
                                     upgrade_known_calibration, upgrade_right_angles, vanishing_point)
-from reconstruct.scan.sfm import Camera
+from reconstruct.geometry.rig import Camera
 from reconstruct.features.tracks import Segments, Tracks
 from turntable_sim.presets import simulate
 

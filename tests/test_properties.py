@@ -32,7 +32,7 @@ from reconstruct.geometry.model import TurntableModel, look_at
 from reconstruct.geometry.projection import project_p1, project_p2
 from reconstruct.geometry.rotations import (quat_from_matrix, quat_from_rotvec, quat_multiply, quat_normalize,
                                    quat_plus, quat_to_matrix, rz)
-from reconstruct.scan.sfm import Camera
+from reconstruct.geometry.rig import Camera
 from reconstruct.features.tracks import Segments, Tracks, read_segments, read_tracks, write_segments, write_tracks
 
 # Each property is cheap; 60 examples apiece keeps the module to a few seconds.

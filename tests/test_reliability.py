@@ -18,6 +18,7 @@ import pytest
 from calib.calibrate import CalibrationOptions, calibrate, observe_images
 from calib.target import DotGrid
 from helpers_bench import robustness
+from reconstruct.geometry.status import TOO_FEW_FRAMES
 
 
 def _scene(workflow, **values):
@@ -283,5 +284,5 @@ def test_when_most_frames_are_rejected_the_calibration_says_so():
     uv[:2] = TARGET.points_in_obj()[:, :2] + 160.0  # any two labelled frames
     result = calibrate(GridObservations(TARGET, RIG["image_size"], uv, status),
                        CalibrationOptions(min_frames=3))
-    assert result.status == "too few frames" and not result.usable
+    assert result.status == TOO_FEW_FRAMES and not result.usable
     assert "found in 2 of 6 images (4 more rejected as no turntable turn" in result.message

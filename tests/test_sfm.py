@@ -5,8 +5,11 @@ import pytest
 
 from helpers_bench import robustness
 from reconstruct.geometry.align import align_similarity
-from reconstruct.scan.sfm import (NO_PARALLAX, Camera, SfmOptions, camera_in_front, reconstruct,
-                             reflect_in_depth)
+from reconstruct.geometry.rig import Camera
+from reconstruct.geometry.status import NO_PARALLAX
+from reconstruct.scan.depth import camera_in_front, reflect_in_depth
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.sfm import reconstruct
 from reconstruct.features.tracks import Tracks
 from turntable_sim.presets import simulate
 
@@ -110,7 +113,7 @@ def test_refined_camera_from_a_rough_guess():
     assert sig["f_px"] > 0 and sig["tilt_deg"] > 0
     # why: with another point holding the gauge, the delta method gives f and tilt the same sigma
     # but the distance another (measured 12.1 with the solve's point, 14.9 with point 10, on 1085)
-    from reconstruct.scan.sfm import covariance_solve, fitted_noise
+    from reconstruct.scan.sigmas import covariance_solve, fitted_noise
     from reconstruct.geometry.uncertainty import derived_sigmas
     m, p = res.model, res.params
     noise = fitted_noise(m, p, res.rejected)
@@ -253,7 +256,8 @@ def test_free_motion_rotation_errors_follow_the_covariance_over_noise_draws():
     # covariance honest. Whitening uses every mode, where the RMS angle error of 30 draws hangs on
     # one weak mode (one dof per draw: seeds 0-29 gave 1.36x by chance, 200 more draws 0.99x)
     from reconstruct.geometry.rotations import quat_from_matrix, quat_to_matrix, rz
-    from reconstruct.scan.sfm import _rotvecs, covariance_solve, fitted_noise
+    from reconstruct.scan.result import _rotvecs
+    from reconstruct.scan.sigmas import covariance_solve, fitted_noise
     d2 = []
     for seed in range(12):
         tracks, camera, T, _, _ = sim_case(seed=seed, noise=0.5, step_deg=4.0)
@@ -275,7 +279,7 @@ def test_free_motion_rotation_errors_follow_the_covariance_over_noise_draws():
 
 def test_free_motion_angle_gradient_is_the_central_difference():
     from reconstruct.geometry.rotations import quat_from_rotvec, quat_plus
-    from reconstruct.scan.sfm import _rotvecs, mean_axis
+    from reconstruct.scan.result import _rotvecs, mean_axis
     from reconstruct.geometry.uncertainty import angle_about_axis_gradient_deg
     q = quat_from_rotvec(np.random.default_rng(1).normal(size=(5, 3)))
     axis = mean_axis(_rotvecs(q))
@@ -312,7 +316,7 @@ def test_per_observation_whitening_equals_sigma_and_is_checked():
 @pytest.mark.parametrize("mode", ["turntable", "free"])
 def test_start_from_a_factorisation_reaches_the_flat_start_solution(mode):
     from reconstruct.scan.initialise import initial_params, problem_inputs
-    from reconstruct.scan.lines import build_model
+    from reconstruct.scan.inputs import build_model
     tracks, camera, _, P, _ = sim_case(seed=1, noise=0.5, step_deg=4.0)
     options = SfmOptions(mode=mode, reject_sigma=None)
     model = build_model(problem_inputs(tracks), "turntable" if mode == "turntable" else "rigid", "p2")
@@ -344,7 +348,8 @@ def test_start_with_the_wrong_layout_is_refused():
 
 @pytest.mark.parametrize("step", [30.0, -20.0])
 def test_pair_steps_recover_the_true_angles(step):
-    from reconstruct.scan.sfm import compact, pair_step_angles
+    from reconstruct.scan.stages import compact
+    from reconstruct.scan.starts import pair_step_angles
     tracks, camera, T, _, _ = sim_case(seed=2, noise=0.0, step_deg=step, frames=8)
     theta = pair_step_angles(compact(tracks, 1.0), camera)
     # zero noise: the grid search refines to 0.01 deg, so the chained angles are off by at most
@@ -355,7 +360,8 @@ def test_pair_steps_recover_the_true_angles(step):
 
 def test_epipolar_cost_is_zero_at_the_true_step_only():
     from reconstruct.geometry.rotations import quat_to_matrix
-    from reconstruct.scan.sfm import compact, epipolar_cost
+    from reconstruct.scan.stages import compact
+    from reconstruct.scan.starts import epipolar_cost
     tracks, camera, _, _, _ = sim_case(seed=3, noise=0.0, step_deg=10.0, frames=2)
     d = compact(tracks, 1.0)
     both = np.intersect1d(d.ipoint[d.iframe == 0], d.ipoint[d.iframe == 1])
@@ -394,7 +400,7 @@ def test_free_motion_over_seven_degrees_is_ambiguous_in_depth_and_says_so():
 
 
 def test_usability_names_the_first_reason():
-    from reconstruct.scan.sfm import usability
+    from reconstruct.scan.verdict import usability
     decided = {"chi2_gap": 50.0, "gap_rel": 0.9, "behind_discarded": 0}
     undecided = {"chi2_gap": 2.0, "gap_rel": 0.9, "behind_discarded": 0}
     stage = lambda v, superseded=False: {"n_frames": 8, "reflection": v, "superseded": superseded}

@@ -5,7 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.sfm import reconstruct
 from reconstruct.features.tracks import Tracks
 
 DINO = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / "oxford_dinosaur"

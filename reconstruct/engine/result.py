@@ -7,9 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct.geometry.problem import Params
-
-#: statuses whose parameters are usable (as Ceres' ``IsSolutionUsable``: converged or stopped early).
-USABLE = ("converged", "max_iterations")
+from reconstruct.geometry.status import USABLE, Outcome
 
 
 @dataclass
@@ -56,7 +54,7 @@ class Covariance:
 
 
 @dataclass
-class Result:
+class Result(Outcome):
     """Outcome of :func:`reconstruct.engine.solve`.
 
     Attributes

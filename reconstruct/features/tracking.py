@@ -56,11 +56,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from reconstruct.features.tracks import Tracks
-
-OK = "ok"
-TOO_FEW_FRAMES = "too_few_frames"
-NO_FEATURES = "no_features"
-NO_TRACKS = "no_tracks"
+from reconstruct.geometry.status import NO_FEATURES, NO_TRACKS, OK, TOO_FEW_FRAMES, Outcome
 
 BRIGHT, DARK = 1, -1
 FLOW_LEVELS = 3  # pyramid levels of the monotonicity tracker's flow prediction
@@ -68,7 +64,7 @@ _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1,
 
 
 @dataclass(frozen=True)
-class TrackingResult:
+class TrackingResult(Outcome):
     """The output of a tracker.
 
     Attributes

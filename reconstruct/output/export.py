@@ -63,7 +63,7 @@ def _camera_line(model, params, image_size) -> str:
 
 
 def colmap_text(result, image_names=None, colors=None) -> dict[str, str]:
-    """The COLMAP text model of an :class:`~reconstruct.scan.sfm.SfmResult`.
+    """The COLMAP text model of an :class:`~reconstruct.scan.result.SfmResult`.
 
     Parameters
     ----------

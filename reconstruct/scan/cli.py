@@ -21,17 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
-from reconstruct.output.export import write_all
-from reconstruct.scan.loop import reconstruct_closed
-from reconstruct.scan.outputs import read_masks, scan_files
-from reconstruct.scan.initialise import INCOMPLETE, METHODS, initial_params, problem_inputs
-from reconstruct.scan.lines import (LineSfmOptions, LineTruth, build_model, ply_line_set,
-                               reconstruct_segments, segment_problem_inputs)
-from reconstruct.scan.sfm import MODES, Camera, SfmOptions, match_tracks, reconstruct
+from reconstruct.features.images import list_images, read_images
 from reconstruct.features.tracking import KltOptions, track_klt, track_monotonicity
 from reconstruct.features.tracks import Tracks, read_segments, read_tracks, write_tracks
-from reconstruct.features.images import list_images, read_images
+from reconstruct.geometry.rig import Camera
+from reconstruct.geometry.status import INCOMPLETE
 from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
+from reconstruct.output.export import write_all
+from reconstruct.output.ply_lines import ply_line_set
+from reconstruct.scan.initialise import METHODS, initial_params, problem_inputs
+from reconstruct.scan.inputs import build_model, segment_problem_inputs
+from reconstruct.scan.lines import LineSfmOptions, LineTruth, reconstruct_segments
+from reconstruct.scan.loop import reconstruct_closed
+from reconstruct.scan.options import MODES, SfmOptions
+from reconstruct.scan.outputs import read_masks, scan_files
+from reconstruct.scan.sfm import match_tracks, reconstruct
 
 PROG = "turntable-scan"
 TRACKERS = ("klt", "monotonicity")

@@ -6,7 +6,7 @@
 ``method`` is one of :data:`METHODS`:
 
 * ``"plane"``: the flat start of section 8 (every point on the constant-depth plane through the
-  object origin, motion at rest), as :func:`reconstruct.scan.lines.flat_start` builds it from the
+  object origin, motion at rest), as :func:`reconstruct.scan.starts.flat_start` builds it from the
   pieces of :mod:`reconstruct.scan.sfm` (``camera_globals``, ``plane_points``);
 * ``"tomasi-kanade"``: weak-perspective point factorisation (``Tracks``);
 * ``"quan-kanade"``: line factorisation with affine cameras, upgraded to Euclidean with square
@@ -45,13 +45,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct.engine import SolveOptions, solve
-from reconstruct.scan.factorization import oliensis_werman, quan_kanade, tomasi_kanade
-from reconstruct.scan.lines import ProblemInputs, flat_start, gauge_masks, segment_problem_inputs
+from reconstruct.features.tracks import Segments, Tracks
 from reconstruct.geometry.model import TurntableModel
 from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.rotations import quat_from_matrix
-from reconstruct.scan.sfm import Camera, camera_globals
-from reconstruct.features.tracks import Segments, Tracks
+from reconstruct.geometry.status import DEGENERATE, INCOMPLETE, OK, Outcome
+from reconstruct.scan.factorization import oliensis_werman, quan_kanade, tomasi_kanade
+from reconstruct.scan.gauge import gauge_masks
+from reconstruct.scan.inputs import ProblemInputs, segment_problem_inputs
+from reconstruct.scan.starts import camera_globals, flat_start
 
 METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis")
 # the factorisations that take features missing from some frames, with the features each frame
@@ -59,13 +62,11 @@ METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis")
 # camera, 3 of a point; Quan-Kanade: the paper's 7 lines, and 3 views for a line to constrain the
 # cameras)
 PARTIAL = {"tomasi-kanade": (4, 2), "quan-kanade": (7, 3)}
-OK = "ok"
-INCOMPLETE = "incomplete"
 _MIRROR = np.diag([1.0, 1.0, -1.0])
 
 
 @dataclass
-class Initialisation:
+class Initialisation(Outcome):
     """A start for the LM solve.
 
     Attributes
@@ -105,8 +106,8 @@ class Initialisation:
 
 def problem_inputs(features) -> ProblemInputs:
     """The observations of ``features`` (``Tracks`` or ``Segments``) numbered as the engine's model
-    is: :func:`reconstruct.scan.lines.segment_problem_inputs`, whose numbering of tracks equals
-    :func:`reconstruct.scan.sfm.compact`'s (track ids and frame ids in increasing order, tracks with two
+    is: :func:`reconstruct.scan.inputs.segment_problem_inputs`, whose numbering of tracks equals
+    :func:`reconstruct.scan.stages.compact`'s (track ids and frame ids in increasing order, tracks with two
     or more observations)."""
     if isinstance(features, Tracks):
         return segment_problem_inputs(tracks=features)
@@ -132,7 +133,7 @@ def check_model(model: TurntableModel, inputs: ProblemInputs) -> None:
                          f"{model.n_observations} observations) is not built from these tracks "
                          f"({inputs.n_points} points, {inputs.n_frames} frames, "
                          f"{inputs.ipoint.size} observations); build it with "
-                         "reconstruct.scan.lines.build_model(problem_inputs(tracks))")
+                         "reconstruct.scan.inputs.build_model(problem_inputs(tracks))")
 
 
 def observation_grid(model: TurntableModel):
@@ -417,7 +418,7 @@ def rms_px(model: TurntableModel, params: Params) -> float:
 
 def probe(model: TurntableModel, start: Params, iterations: int):
     """``iterations`` LM iterations of the known-camera problem over ``model``'s observations (masks
-    of :func:`reconstruct.scan.lines.gauge_masks`; ``model`` itself is not changed)."""
+    of :func:`reconstruct.scan.gauge.gauge_masks`; ``model`` itself is not changed)."""
     m = TurntableModel(model.ipoint, model.iframe, model.uv, n_points=model.n_points,
                        n_frames=model.n_frames, motion=model.motion, projection=model.projection,
                        sqrt_info=model.sqrt_info)
@@ -436,7 +437,7 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     tracks : Tracks (plane, tomasi-kanade, oliensis) or Segments (plane, quan-kanade, oliensis).
     camera : Camera, taken as known (its globals go into the start unchanged).
     model : TurntableModel over the observations of ``tracks`` numbered by :func:`problem_inputs`
-        (``reconstruct.scan.lines.build_model(problem_inputs(tracks), motion, projection)``; for Tracks
+        (``reconstruct.scan.inputs.build_model(problem_inputs(tracks), motion, projection)``; for Tracks
         this is also the numbering of ``reconstruct.scan.sfm``), turntable or rigid motion.
     probe_iterations : int >= 1, LM iterations per candidate when a mirror ambiguity is resolved.
 
@@ -451,7 +452,7 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be reconstruct.scan.sfm.Camera, got {type(camera).__name__}")
+        raise ValueError(f"camera must be reconstruct.geometry.rig.Camera, got {type(camera).__name__}")
     if (not isinstance(probe_iterations, int) or isinstance(probe_iterations, bool)
             or probe_iterations < 1):
         raise ValueError(f"probe_iterations must be an integer >= 1, got {probe_iterations!r}")
@@ -475,7 +476,7 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     info = [{"mirrored": c.mirrored} for c in candidates]
     finite = [bool(all(np.all(np.isfinite(a)) for a in (s.points, s.frames))) for s in starts]
     if not any(finite):
-        return Initialisation("degenerate", f"{method}: the start has points at infinity "
+        return Initialisation(DEGENERATE, f"{method}: the start has points at infinity "
                               "(triangulation without parallax)", method, factor_status=status)
     best, spent = int(np.argmax(finite)), 0
     if len(starts) > 1:

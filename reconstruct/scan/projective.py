@@ -9,11 +9,11 @@ a 3D projective transform (15 dof), of which frame 0 fixes 11; the other 4 are l
 * The images are normalised by a fixed 2D similarity ``(uv - pp) / f`` of the given (possibly only
   guessed) camera, purely for conditioning; the whitening is scaled by ``f`` so a unit residual is
   still one standard deviation. Projective recovery itself uses nothing of the calibration.
-* The start is the Euclidean flat start of :func:`reconstruct.scan.lines.flat_start` written as
+* The start is the Euclidean flat start of :func:`reconstruct.scan.starts.flat_start` written as
   projective cameras (:func:`projective_from_euclidean`), so Euclidean and projective solves start
   from the same place and can be compared iteration by iteration (the paper's figure 13b).
 * Errors are measured after the best 3D projective alignment to the truth
-  (:func:`reconstruct.scan.lines.align_to_lines` with ``kind="projective"``).
+  (:func:`reconstruct.geometry.line_align.align_to_lines` with ``kind="projective"``).
 * Upgrade with known calibration (:func:`upgrade_known_calibration`): the dual absolute quadric
   ``Q`` from ``P_j Q P_jᵀ ∝ I`` (normalised cameras of a calibrated camera), linear in ``Q``,
   rank 3 enforced, ``Q = G diag(1, 1, 1, 0) Gᵀ``; then :func:`euclidean_from_projective` refines the
@@ -29,18 +29,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reconstruct.geometry.align import apply_homogeneous
 from reconstruct.engine import SolveOptions, solve
-from reconstruct.scan.lines import (LineResult, LineSfmOptions, LineTruth, ProblemInputs, _rms1, _truth_pairs,
-                               align_to_lines, build_model, flat_start, perpendicular_px,
-                               reconstruct_segments)
+from reconstruct.geometry.align import apply_homogeneous
+from reconstruct.geometry.line_align import align_to_lines
 from reconstruct.geometry.model import TurntableModel, recommended_masks
 from reconstruct.geometry.problem import Params
+from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.rotations import quat_from_matrix
-from reconstruct.scan.sfm import Camera
+from reconstruct.geometry.status import DEGENERATE, OK, Outcome
+from reconstruct.scan.inputs import ProblemInputs, build_model, perpendicular_px
+from reconstruct.scan.lines import LineResult, LineSfmOptions, LineTruth, reconstruct_segments, rms, truth_pairs
+from reconstruct.scan.starts import flat_start
 
-OK = "ok"
-DEGENERATE = "degenerate"
 
 
 def projective_model(inputs: ProblemInputs, camera: Camera) -> TurntableModel:
@@ -74,7 +74,7 @@ def camera_matrices(model: TurntableModel, params: Params) -> np.ndarray:
 
 
 @dataclass
-class ProjectiveResult:
+class ProjectiveResult(Outcome):
     """Outcome of :func:`reconstruct_projective`.
 
     Attributes
@@ -116,12 +116,12 @@ def _pixel_metrics(inputs: ProblemInputs, model: TurntableModel, camera: Camera)
         r = to_px(p)[pts] - inputs.uv[pts]
         return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if r.size else float("nan")
 
-    return {"perp_px": lambda p: _rms1(perpendicular_px(inputs, to_px(p))), "point_px": point_px}
+    return {"perp_px": lambda p: rms(perpendicular_px(inputs, to_px(p))), "point_px": point_px}
 
 
 def _truth_metrics(inputs: ProblemInputs, truth: LineTruth, kind: str) -> dict:
     def errors(p):
-        return align_to_lines(*_truth_pairs(inputs, truth, p), kind=kind)
+        return align_to_lines(*truth_pairs(inputs, truth, p), kind=kind)
     return {"err3d_lines": lambda p: errors(p).rms_lines, "err3d_points": lambda p: errors(p).rms_points}
 
 
@@ -133,7 +133,7 @@ def reconstruct_projective(inputs: ProblemInputs, camera: Camera, max_iterations
 
     Parameters
     ----------
-    inputs : ProblemInputs (:func:`reconstruct.scan.lines.segment_problem_inputs`).
+    inputs : ProblemInputs (:func:`reconstruct.scan.inputs.segment_problem_inputs`).
     camera : Camera used for the image normalisation and the flat start only.
     max_iterations : int, LM iterations.
     truth : LineTruth or None, adds the 3D errors after the best projective alignment per iteration.
@@ -151,7 +151,7 @@ def reconstruct_projective(inputs: ProblemInputs, camera: Camera, max_iterations
     if not isinstance(inputs, ProblemInputs):
         raise ValueError(f"inputs must be ProblemInputs, got {type(inputs).__name__}")
     if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be reconstruct.scan.sfm.Camera, got {type(camera).__name__}")
+        raise ValueError(f"camera must be reconstruct.geometry.rig.Camera, got {type(camera).__name__}")
     if inputs.n_frames < 2:
         raise ValueError(f"need observations in at least 2 frames, got {inputs.n_frames}")
     model = projective_model(inputs, camera)
