@@ -27,6 +27,7 @@ convention) and a unit residual is one standard deviation.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -174,6 +175,17 @@ class LeastSquaresProblem:
     @property
     def n_observations(self) -> int:
         return int(self.ipoint.shape[0])
+
+    def with_masks(self, point_active: np.ndarray, frame_active: np.ndarray,
+                   global_active: np.ndarray) -> "LeastSquaresProblem":
+        """The same problem (same observations, shared arrays) with these activity masks (``False``:
+        the parameter is held at its value), checked once here: one call instead of assigning the three
+        masks and remembering :meth:`check_layout`."""
+        out = copy.copy(self)
+        out.point_active, out.frame_active, out.global_active = (
+            np.asarray(a, bool) for a in (point_active, frame_active, global_active))
+        out.check_layout()
+        return out
 
     def check_layout(self) -> None:
         """Raise ``ValueError`` naming the first inconsistency in indices or masks."""

@@ -133,14 +133,16 @@ def common_cost(model: TurntableModel, a, b, options: SolveOptions) -> tuple[flo
     return tuple(float(np.sum(correction(options.loss, options.loss_scale, r)[0])) for r in res)
 
 
-def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, options: SolveOptions) -> dict:
+def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, options: SolveOptions,
+                       sign_decides: bool = True) -> dict:
     """Which of the two depth branches (section 10) to keep, and how clearly the data decide.
 
     A branch with every observation in front of the camera beats one with observations behind it
     (a scene behind the camera is no solution, however well it fits). Otherwise the reflection is
     kept when its :func:`common_cost` (the same observations for both, with ``options.reject_sigma``
     what a branch rejected counted at the threshold) is lower by more than ``1e-3`` of the direct
-    cost (and ``1e-8`` per observation: at zero noise both are rounding).
+    cost (and ``1e-8`` per observation: at zero noise both are rounding, :func:`clearly_lower`).
+    ``sign_decides`` False skips the in-front rule (projective structure, eq. 7, has no depth sign).
 
     Returns
     -------
@@ -156,10 +158,10 @@ def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, op
         return {"reflected": bool(flipped.usable)}
     behind_d, behind_f = (int(np.sum(~model.in_front(r.params))) for r in (direct, flipped))
     cost_d, cost_f = common_cost(model, direct, flipped, options)
-    if (behind_d == 0) != (behind_f == 0):
+    if sign_decides and (behind_d == 0) != (behind_f == 0):
         reflected = behind_f == 0
     else:
-        reflected = cost_f < cost_d - max(1e-3 * cost_d, 1e-8 * model.n_observations)
+        reflected = clearly_lower(cost_f, cost_d, model.n_observations)
     kept, other = (flipped, direct) if reflected else (direct, flipped)
     X = kept.params.points
     size = float(np.sqrt(np.mean(np.sum((X - X.mean(0)) ** 2, axis=1))))
@@ -174,6 +176,46 @@ def reflection_verdict(model: TurntableModel, direct, flipped, metrics: dict, op
         out["err3d_kept"] = float(metrics["err3d_similarity"](kept.params))
         out["err3d_discarded"] = float(metrics["err3d_similarity"](other.params))
     return out
+
+
+def clearly_lower(cost: float, than: float, n_observations: int) -> bool:
+    """Whether ``cost`` is lower than ``than`` by more than ``1e-3`` of it and ``1e-8`` per
+    observation (at zero noise both costs are rounding): the margin a reflection must win by."""
+    return cost < than - max(1e-3 * than, 1e-8 * n_observations)
+
+
+def depth_checked_solve(model: TurntableModel, start: Params, run, probe_iterations: int, iterations: int,
+                        reject: float | None, cost_options: SolveOptions, metrics: dict | None = None,
+                        reflect=reflect_in_depth, sign_decides: bool = True):
+    """The one depth check of section 10, for every scan driver.
+
+    The solve first runs ``probe_iterations`` from ``start``; from there it continues both as it is
+    and reflected in depth (``reflect(model, params)``, default :func:`reflect_in_depth`) for
+    ``iterations`` with the rejection ``reject``, and keeps one by :func:`reflection_verdict` (the
+    costs compared over the same observations, :func:`common_cost` under ``cost_options``). The probe
+    matters: on the 1° sphere test with free motion some starts head for the depth-reversed solution
+    along a long, nearly flat valley (err3d still 40 after 100 iterations), while the reflection of
+    the probe converges in 10-30.
+
+    Parameters
+    ----------
+    run : callable ``(start, iterations, reject_sigma) -> engine Result``, the driver's solve.
+
+    Returns
+    -------
+    (probe, kept, verdict): engine Results of the probe and of the branch kept (the probe itself
+    when it failed), and :func:`reflection_verdict`'s dict plus ``discarded_iterations`` (None when
+    the probe failed).
+    """
+    probe = run(start, probe_iterations, None)
+    if not probe.usable:
+        return probe, probe, None
+    direct = run(probe.params, iterations, reject)
+    flipped = run(reflect(model, probe.params), iterations, reject)
+    verdict = reflection_verdict(model, direct, flipped, metrics or {}, cost_options, sign_decides)
+    kept, other = (flipped, direct) if verdict["reflected"] else (direct, flipped)
+    verdict["discarded_iterations"] = int(other.iterations)
+    return probe, kept, verdict
 
 
 #: two depth branches whose chi-square differs by less than this are not told apart by the data

@@ -22,13 +22,21 @@ def scale_component(model: TurntableModel, params: Params) -> int:
     return int(np.argmax(np.abs(params.points[0] - centre)))
 
 
-def gauge_masks(model: TurntableModel, params: Params):
-    """Activity masks of the known-camera problem: ``recommended_masks(..., "sfm_known_camera")``
-    for the turntable; for rigid motion frame 0's pose and the scale component of point 0
-    (:func:`scale_component`), the other frames' poses free."""
-    pa, fa, ga = recommended_masks(model, "sfm_known_camera", params)
+def gauge_masks(model: TurntableModel, params: Params, refine_camera: bool = False):
+    """``(point_active, frame_active, global_active)`` of a scan: the one gauge fix of every scan
+    driver (points, segments, both, and the starts' probes).
+
+    ``recommended_masks(..., "sfm")`` with ``refine_camera``, else ``"sfm_known_camera"``, for the
+    turntable; for rigid motion frame 0's pose and the scale component of point 0
+    (:func:`scale_component`), the other frames' poses free, and with ``refine_camera`` the focal
+    length. A frame that no observation of ``model`` sees keeps its start.
+    """
+    pa, fa, ga = recommended_masks(model, "sfm" if refine_camera else "sfm_known_camera", params)
     if model.motion == "rigid":
         fa[:] = True
         fa[0] = False
         pa[0, scale_component(model, params)] = False
+        if refine_camera:
+            ga[model.block("f")[1]] = True
+    fa[np.bincount(model.iframe, minlength=model.n_frames) == 0] = False
     return pa, fa, ga

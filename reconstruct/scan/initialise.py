@@ -419,11 +419,7 @@ def rms_px(model: TurntableModel, params: Params) -> float:
 def probe(model: TurntableModel, start: Params, iterations: int):
     """``iterations`` LM iterations of the known-camera problem over ``model``'s observations (masks
     of :func:`reconstruct.scan.gauge.gauge_masks`; ``model`` itself is not changed)."""
-    m = TurntableModel(model.ipoint, model.iframe, model.uv, n_points=model.n_points,
-                       n_frames=model.n_frames, motion=model.motion, projection=model.projection,
-                       sqrt_info=model.sqrt_info)
-    m.point_active, m.frame_active, m.global_active = gauge_masks(m, start)
-    m.check_layout()
+    m = model.with_masks(*gauge_masks(model, start))
     return solve(m, start, SolveOptions(max_iterations=iterations, reject_sigma=None))
 
 

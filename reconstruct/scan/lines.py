@@ -28,7 +28,7 @@ from reconstruct.geometry.model import TurntableModel
 from reconstruct.geometry.problem import Params
 from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.status import OK, Outcome
-from reconstruct.scan.depth import reflect_in_depth
+from reconstruct.scan.depth import depth_checked_solve
 from reconstruct.scan.gauge import gauge_masks
 from reconstruct.scan.inputs import ProblemInputs, build_model, perpendicular_px
 from reconstruct.scan.options import MODES
@@ -86,8 +86,9 @@ class LineSfmOptions:
     projection : {"p1", "p2"}
     max_iterations : int, LM iterations per robust round.
     reject_sigma : float or None, the engine's 3-sigma rejection (None: off).
-    depth_check : bool, after ``depth_probe_iterations`` also try the depth-reversed solution
-        (:func:`reconstruct.scan.depth.reflect_in_depth`) and keep the lower cost.
+    depth_check : bool, after ``depth_probe_iterations`` also try the depth-reversed solution and
+        keep one by the scan's depth check (:func:`reconstruct.scan.depth.depth_checked_solve`: in
+        front of the camera, else the clearly lower cost over the same observations).
     depth_probe_iterations : int
     solver : {"schur", "ceres", "auto"}
     truth_kind : {"similarity", "projective"}, the alignment of the per-iteration 3D error.
@@ -284,10 +285,9 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
     if inputs.n_frames < 2:
         raise ValueError(f"need observations in at least 2 frames, got {inputs.n_frames}")
     motion = "turntable" if options.mode == "turntable" else "rigid"
-    model = build_model(inputs, motion, options.projection)
-    p0 = flat_start(inputs, model, camera) if start is None else start.copy()
-    model.point_active, model.frame_active, model.global_active = gauge_masks(model, p0)
-    model.check_layout()
+    free = build_model(inputs, motion, options.projection)
+    p0 = flat_start(inputs, free, camera) if start is None else start.copy()
+    model = free.with_masks(*gauge_masks(free, p0))
     metrics = image_metrics(inputs, model)
     if truth is not None:
         metrics["err3d_lines"] = lambda p: truth_errors(inputs, p, truth, options.truth_kind)["err3d_lines"]
@@ -299,15 +299,12 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
 
     reflected = False
     if options.depth_check:
-        probe = run(p0, options.depth_probe_iterations, None)
-        if not probe.usable:
+        probe, res, verdict = depth_checked_solve(
+            model, p0, run, options.depth_probe_iterations, options.max_iterations, options.reject_sigma,
+            SolveOptions(reject_sigma=options.reject_sigma), metrics)
+        if verdict is None:
             return LineResult(probe.status, probe.message, inputs, model, p0, probe.history, probe.iterations)
-        direct = run(probe.params, options.max_iterations, options.reject_sigma)
-        flipped = run(reflect_in_depth(model, probe.params), options.max_iterations, options.reject_sigma)
-        # the same margin as reconstruct.scan.sfm: keep the reflection only when clearly better
-        reflected = bool(flipped.usable and (not direct.usable or flipped.cost < direct.cost - max(
-            1e-3 * direct.cost, 1e-8 * model.n_observations)))
-        res = flipped if reflected else direct
+        reflected = verdict["reflected"]
         history = probe.history + [dict(h, iteration=h["iteration"] + probe.iterations) for h in res.history[1:]]
         iterations = probe.iterations + res.iterations
     else:

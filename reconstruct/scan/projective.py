@@ -39,6 +39,7 @@ from reconstruct.geometry.rotations import quat_from_matrix
 from reconstruct.geometry.status import DEGENERATE, OK, Outcome
 from reconstruct.scan.inputs import ProblemInputs, build_model, perpendicular_px
 from reconstruct.scan.lines import LineResult, LineSfmOptions, LineTruth, reconstruct_segments, rms, truth_pairs
+from reconstruct.scan.depth import depth_checked_solve
 from reconstruct.scan.starts import flat_start
 
 
@@ -163,33 +164,32 @@ def reconstruct_projective(inputs: ProblemInputs, camera: Camera, max_iterations
         start = model.initial_params(e0.points, M_j=np.zeros((inputs.n_frames, 9)))
         start.frames[...] = projective_from_euclidean(R, t)
         if depth_check:
-            reflect = lambda p: _reflect_points_in_depth(p, R[0], t[0])
-    _, model.frame_active, model.global_active = recommended_masks(model, "sfm", start)
+            reflect = lambda _, p: _reflect_points_in_depth(p, R[0], t[0])
+    _, frame_active, global_active = recommended_masks(model, "sfm", start)
     # Only frame 0 carries the gauge (11 of 15 dof); the last 4 (points sliding along the rays of
     # frame 0) are left to the LM damping, as the paper does (section 3.4). recommended_masks also
     # fixes one coordinate of 4 points, but at the flat start those 4 points are coplanar, so the
     # fixed coordinates hold them on a plane no projective transform of the truth satisfies: on the
     # sphere test that stalled at a 3D error of 4.6 after 192 iterations, against 0.1 after 18.
-    model.point_active = np.ones_like(model.point_active)
-    model.check_layout()
+    model = model.with_masks(np.ones_like(model.point_active), frame_active, global_active)
     metrics = _pixel_metrics(inputs, model, camera)
     if truth is not None:
         metrics.update(_truth_metrics(inputs, truth, "projective"))
 
-    def run(x, iterations):
+    def run(x, iterations, reject=None):
         return solve(model, x, SolveOptions(solver=solver, max_iterations=iterations,
-                                            reject_sigma=None, metrics=metrics))
+                                            reject_sigma=reject, metrics=metrics))
 
     if reflect is None:
         res = run(start, max_iterations)
         history, iterations = res.history, res.iterations
     else:
-        probe = run(start, depth_probe_iterations)
-        direct, flipped = run(probe.params, max_iterations), run(reflect(probe.params), max_iterations)
-        # the margin of reconstruct.scan.sfm: the reflection must explain the data clearly better
-        better = flipped.usable and (not direct.usable or flipped.cost < direct.cost - max(
-            1e-3 * direct.cost, 1e-8 * model.n_observations))
-        res = flipped if better else direct
+        # the scan's depth check; projective depth has no sign, so only the cost decides
+        probe, res, verdict = depth_checked_solve(model, start, run, depth_probe_iterations, max_iterations,
+                                                  None, SolveOptions(), reflect=reflect, sign_decides=False)
+        if verdict is None:
+            return ProjectiveResult(probe.status, probe.message, inputs, camera, model, start,
+                                    probe.history, probe.iterations)
         history = probe.history + [dict(h, iteration=h["iteration"] + probe.iterations)
                                    for h in res.history[1:]]
         iterations = probe.iterations + res.iterations

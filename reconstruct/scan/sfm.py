@@ -246,8 +246,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     # the final model numbers points in window order; report them in track-id order
     order = np.flatnonzero(keep)[np.argsort(points[keep])]
     pts_sorted = points[order]
-    m_final = state.model(np.arange(F), pts_sorted, obs)
-    m_final.point_active, m_final.frame_active, m_final.global_active = (
+    m_final = state.model(np.arange(F), pts_sorted, obs).with_masks(
         model.point_active[order], model.frame_active, model.global_active)
     params = Params(res.params.points[order].copy(), res.params.frames.copy(), res.params.globals_.copy())
     if options.refine_camera and m_final.motion == "turntable":

@@ -11,12 +11,12 @@ from reconstruct.engine import solve
 from reconstruct.engine.api import robust_sigma
 from reconstruct.features.tracks import Tracks
 from reconstruct.geometry.align import align_affine, align_projective, align_similarity
-from reconstruct.geometry.model import TurntableModel, recommended_masks, sqrt_info_point
+from reconstruct.geometry.model import TurntableModel, sqrt_info_point
 from reconstruct.geometry.problem import Params
 from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.rotations import quat_from_matrix, quat_from_rotvec, quat_to_matrix
-from reconstruct.scan.depth import camera_in_front, reflect_in_depth, reflection_verdict
-from reconstruct.scan.gauge import scale_component
+from reconstruct.scan.depth import camera_in_front, depth_checked_solve
+from reconstruct.scan.gauge import gauge_masks
 from reconstruct.scan.options import SfmOptions
 from reconstruct.scan.result import _rotvecs, truth_rows
 from reconstruct.scan.starts import camera_globals, plane_points
@@ -101,18 +101,7 @@ class _Problem:
                            sqrt_info=d.sqrt_info[obs])
         p0 = Params(self.params.points[points].copy(), self.params.frames[frames].copy(),
                     self.params.globals_.copy())
-        scenario = "sfm" if self.options.refine_camera else "sfm_known_camera"
-        pa, fa, ga = recommended_masks(m, scenario, p0)
-        if self.motion == "rigid":
-            fa[:, 4:] = True
-            fa[0] = False
-            pa[0, scale_component(m, p0)] = False
-            if self.options.refine_camera:
-                ga[m.block("f")[1]] = True
-        fa[np.bincount(m.iframe, minlength=frames.size) == 0] = False   # a frame nothing sees keeps its start
-        m.point_active, m.frame_active, m.global_active = pa, fa, ga
-        m.check_layout()
-        return m, p0
+        return m.with_masks(*gauge_masks(m, p0, self.options.refine_camera)), p0
 
     def snapshot(self) -> tuple:
         """Copies of the running estimate and its flags, for :meth:`restore`."""
@@ -244,16 +233,11 @@ def _solve_stage(state: _Problem, n: int, options: SfmOptions, final: bool, trut
         iterations = options.max_iterations if final else options.stage_iterations
         reject = options.reject_sigma if final else None
         if depth_check and attempt == 0:
-            probe = run(p0, options.depth_probe_iterations, None)
-            res = probe
-            if probe.usable:
-                direct = run(probe.params, iterations, reject)
-                flipped = run(reflect_in_depth(model, probe.params), iterations, reject)
-                verdict = reflection_verdict(model, direct, flipped, metrics,
-                                             options.solve_options(reject_sigma=reject))
+            probe, res, verdict = depth_checked_solve(model, p0, run, options.depth_probe_iterations,
+                                                      iterations, reject,
+                                                      options.solve_options(reject_sigma=reject), metrics)
+            if verdict is not None:
                 reflected = verdict["reflected"]
-                res, other = (flipped, direct) if reflected else (direct, flipped)
-                verdict["discarded_iterations"] = int(other.iterations)
                 history += [dict(h, iteration=h["iteration"] + offset) for h in probe.history]
                 offset += probe.iterations
         else:
