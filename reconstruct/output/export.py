@@ -9,7 +9,7 @@ Frames and pixels (docs/conventions.md, docs/turntable-scan.md):
   pixel is ``(0.5, 0.5)``); this project puts it at the centre of that pixel. The exports therefore
   add ``0.5`` to the principal point and to every 2D point.
 * COLMAP ``images.txt`` holds the world-to-camera pose (``QW QX QY QZ`` Hamilton, then ``T``) with
-  OpenCV camera axes, exactly :meth:`SfmResult.cam_from_object`. nerfstudio's ``transform_matrix``
+  OpenCV camera axes, exactly :meth:`ScanResult.cam_from_object`. nerfstudio's ``transform_matrix``
   is camera-to-world with OpenGL axes (``x`` right, ``y`` up, ``z`` back): ``[R^T | -R^T t]``
   with its ``y`` and ``z`` columns negated.
 
@@ -63,11 +63,11 @@ def _camera_line(model, params, image_size) -> str:
 
 
 def colmap_text(result, image_names=None, colors=None) -> dict[str, str]:
-    """The COLMAP text model of an :class:`~reconstruct.scan.result.SfmResult`.
+    """The COLMAP text model of an :class:`~reconstruct.scan.result.ScanResult`.
 
     Parameters
     ----------
-    result : SfmResult, usable, with ``camera.image_size`` known.
+    result : ScanResult, usable, with ``camera.image_size`` known.
     image_names : list of str, one per model frame (default :func:`default_image_names`).
     colors : (n_points, 3) uint8 RGB, default gray 128.
 

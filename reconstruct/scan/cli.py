@@ -17,7 +17,9 @@ import json
 import re
 import sys
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -31,7 +33,7 @@ from reconstruct.output.export import write_all
 from reconstruct.output.ply_lines import ply_line_set
 from reconstruct.scan.initialise import METHODS, initial_params, problem_inputs
 from reconstruct.scan.inputs import build_model, segment_problem_inputs
-from reconstruct.scan.lines import LineSfmOptions, LineTruth, reconstruct_segments
+from reconstruct.scan.lines import LineResult, LineSfmOptions, LineTruth, reconstruct_segments
 from reconstruct.scan.loop import reconstruct_closed
 from reconstruct.scan.options import MODES, SfmOptions
 from reconstruct.scan.outputs import read_masks, scan_files
@@ -330,8 +332,25 @@ def not_usable_start(init) -> int:
     return EXIT_BAD_INPUT if init.status == INCOMPLETE else EXIT_NOT_USABLE
 
 
-def run_segments(args) -> int:
-    """The ``--segments`` path: segments (and optional point tracks) with the camera known."""
+@dataclass
+class Job:
+    """One scan as the command read it: the camera, the features an ``--init`` factorises, the
+    model a start is made for, and the solve from a start (None: the driver's own, which for points
+    closes the loop, reconstruct.scan.loop): ``solve(start) -> (result, loop or None)``."""
+
+    camera: Camera
+    features: object                  # Tracks or Segments
+    start_model: Callable             # () -> TurntableModel
+    solve: Callable                   # (start Params or None) -> (ScanResult or LineResult, loop)
+    report_truth: dict | None = None
+    image_paths: list | None = None   # the k-th image is frame k (image input)
+    copy_images: bool = False
+    masks: list | None = None          # silhouettes given with --masks
+    extra_files: dict = field(default_factory=dict)
+
+
+def read_segment_job(args) -> Job:
+    """The ``--segments`` scan: segments (and optional point tracks) with the camera known."""
     check_segment_options(args)
     segments = read_segments(args.segments)
     tracks = read_tracks(args.input) if args.input is not None else None
@@ -353,48 +372,15 @@ def run_segments(args) -> int:
     inputs = segment_problem_inputs(segments, tracks, sigma_px=args.sigma)
     options = LineSfmOptions(args.mode, reject_sigma=None if args.no_reject else 3.0,
                              depth_check=args.init == "plane")
-    start = None
-    if args.init != "plane":
-        model = build_model(inputs, "turntable" if args.mode == "turntable" else "rigid",
-                            options.projection)
-        init = initial_params(args.init, segments, camera, model)
-        if not init.usable:
-            return not_usable_start(init)
-        start = init.params
-    res = reconstruct_segments(inputs, camera, options, truth=truth, start=start)
-    if not res.usable:
-        print(f"{PROG}: error: reconstruction not usable ({res.status}): {res.message}",
-              file=sys.stderr)
-        return EXIT_NOT_USABLE
-    scan = dict(res.to_json(), image_size=None if camera.image_size is None else list(camera.image_size))
-    files = {"scan.json": json.dumps(scan, indent=1, allow_nan=False) + "\n",
-             "points.ply": ply_line_set(res.points_xyz(), res.segments_xyz())}
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    write_all(args.out, files)
-    if args.report:
-        from reconstruct.output.report import write_scan_report
-        write_scan_report(args.report, {k: v for k, v in scan.items() if v is not None},
-                          res.point_observations(), segments=res.segments_xyz(),
-                          camera_centres_in_obj=res.camera_centres_in_obj(), truth=report_truth,
-                          segment_observations=res.segment_observations())
-    if not args.quiet:
-        point_rms = "" if scan["point_rms_px"] is None else f", point RMS {scan['point_rms_px']:.3g} px"
-        print(f"{PROG}: {len(scan['segments'])} segments and {len(scan['points'])} points over "
-              f"{len(scan['frame_ids'])} frames, perpendicular RMS {scan['perp_rms_px']:.3g} px"
-              f"{point_rms}, {scan['rejected']} observations rejected, {scan['iterations']} "
-              "iterations", file=sys.stderr)
-    return EXIT_OK
+    return Job(camera, segments,
+               lambda: build_model(inputs, "turntable" if args.mode == "turntable" else "rigid",
+                                   options.projection),
+               lambda start: (reconstruct_segments(inputs, camera, options, truth=truth, start=start), None),
+               report_truth)
 
 
-def run(args) -> int:
-    out_dir = Path(args.out)
-    if args.input is None and args.segments is None:
-        raise ValueError("give INPUT (images folder or tracks.csv), --segments FILE, or both")
-    check_output_paths(args)
-    if not (args.sigma > 0 and np.isfinite(args.sigma)):
-        raise ValueError(f"--sigma must be a number > 0, got {args.sigma}")
-    if args.segments is not None:
-        return run_segments(args)
+def read_point_job(args) -> Job:
+    """The point scan: tracks from a tracks.csv, or tracked in an images folder."""
     if args.init == "quan-kanade":
         raise ValueError("--init quan-kanade factorises line segments: give --segments FILE")
     tracks, images, names = read_input(args)
@@ -408,7 +394,7 @@ def run(args) -> int:
     extra = {}
     if images is not None:         # every input is checked: now the (long) tracking
         tracks = track_images(images, args.tracker, not args.quiet, args.input)
-        extra["tracks.csv"] = tracks
+        extra["tracks.csv"] = tracks_csv_text(tracks)
     _check_in_image(tracks, camera.image_size)
     report_truth = truth
     if truth is not None and names is not None:   # tracker ids are not the truth's point ids
@@ -418,49 +404,83 @@ def run(args) -> int:
                          reject_sigma=None if args.no_reject else 3.0, loss=args.loss,
                          progress=not args.quiet,
                          refine_intrinsics=camera.source != "opencv-yaml")
-    start = None
     if args.init != "plane" and camera.intrinsics is not None:
         raise ValueError(f"--init {args.init} starts a square-pixel camera; the calibration is "
                          f"{camera.camera_model}: use --init plane")
+    # free motion with the camera refined is solved under P1 in reconstruct.scan.sfm
+    projection = "p1" if args.mode == "free" and refine else options.projection
+
+    def solve(start):
+        if start is None:          # the plain start closes the loop (reconstruct.scan.loop)
+            return reconstruct_closed(tracks, camera, options, truth_points=true_xyz, images=images)
+        return reconstruct(tracks, camera, options, truth_points=true_xyz, start=start), None
+
+    return Job(camera, tracks,
+               lambda: build_model(problem_inputs(tracks), "turntable" if args.mode == "turntable"
+                                   else "rigid", projection),
+               solve, report_truth, None if names is None else [Path(args.input) / name for name in names],
+               args.copy_images, masks, extra)
+
+
+def outputs(result, job: Job, out_dir, loop) -> tuple:
+    """``(files, scan, observations, report_extras)`` of a usable result: ``{name: content}`` to
+    write (points: :func:`reconstruct.scan.outputs.scan_files`, with colours, surface and loop;
+    segments: scan.json and the PLY of points and segments; tracks.csv when the command tracked
+    images), the scan.json dict, and what the scan report draws."""
+    if isinstance(result, LineResult):
+        scan = result.to_json()
+        files = {"scan.json": json.dumps(scan, indent=1, allow_nan=False) + "\n",
+                 "points.ply": ply_line_set(result.points_xyz(), result.segments_xyz())}
+        return (dict(files, **job.extra_files), scan, result.point_observations(),
+                dict(segments=result.segments_xyz(), segment_observations=result.segment_observations()))
+    products = scan_files(result, out_dir, job.image_paths, copy_images=job.copy_images,
+                          masks=job.masks, loop=loop)
+    return (dict(products.files, **job.extra_files), products.scan, result.observations(),
+            dict(point_colours=products.colours, surface=products.report_surface()))
+
+
+def segment_summary(scan: dict) -> str:
+    point_rms = "" if scan["point_rms_px"] is None else f", point RMS {scan['point_rms_px']:.3g} px"
+    return (f"{PROG}: {len(scan['segments'])} segments and {len(scan['points'])} points over "
+            f"{len(scan['frame_ids'])} frames, perpendicular RMS {scan['perp_rms_px']:.3g} px"
+            f"{point_rms}, {scan['rejected']} observations rejected, {scan['iterations']} iterations")
+
+
+def run(args) -> int:
+    """The one path of the command: read the inputs, start, solve, refuse or write."""
+    out_dir = Path(args.out)
+    if args.input is None and args.segments is None:
+        raise ValueError("give INPUT (images folder or tracks.csv), --segments FILE, or both")
+    check_output_paths(args)
+    if not (args.sigma > 0 and np.isfinite(args.sigma)):
+        raise ValueError(f"--sigma must be a number > 0, got {args.sigma}")
+    job = read_segment_job(args) if args.segments is not None else read_point_job(args)
+    start = None
     if args.init != "plane":
-        # free motion with the camera refined is solved under P1 in reconstruct.scan.sfm
-        projection = "p1" if args.mode == "free" and refine else options.projection
-        model = build_model(problem_inputs(tracks), "turntable" if args.mode == "turntable"
-                            else "rigid", projection)
-        init = initial_params(args.init, tracks, camera, model)
-        if not init.usable:
+        init = initial_params(args.init, job.features, job.camera, job.start_model())
+        if not init:
             return not_usable_start(init)
         start = init.params
-    if start is None:          # the plain start closes the loop (reconstruct.scan.loop)
-        result, loop = reconstruct_closed(tracks, camera, options, truth_points=true_xyz,
-                                          images=images)
-    else:
-        result, loop = reconstruct(tracks, camera, options, truth_points=true_xyz, start=start), None
+    result, loop = job.solve(start)
     if args.verbose:
         for k, s in enumerate(result.stages):
             print(f"{PROG}: stage {k}: {s['n_frames']} frames, {s['n_points']} points, "
                   f"{s['iterations']} iterations, cost {s['cost']:.6g}, {s['status']}"
                   + (", depth reversed" if s["depth_reversed"] else ""), file=sys.stderr)
-    if not result.usable:
+    if not result:
         print(f"{PROG}: error: reconstruction not usable ({result.status}): {result.message}",
               file=sys.stderr)
         return EXIT_NOT_USABLE
-    image_paths = None if names is None else [Path(args.input) / name for name in names]
-    products = scan_files(result, out_dir, image_paths, copy_images=args.copy_images,
-                          masks=masks, loop=loop)
-    files = products.files
-    for name, t in extra.items():
-        files[name] = tracks_csv_text(t)
+    files, scan, observations, report_extras = outputs(result, job, out_dir, loop)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_all(out_dir, files)
     if args.report:
         from reconstruct.output.report import write_scan_report
-        scan = {k: v for k, v in products.scan.items() if v is not None}
-        write_scan_report(args.report, scan, result.observations(),
-                          camera_centres_in_obj=result.camera_centres_in_obj(), truth=report_truth,
-                          point_colours=products.colours, surface=products.report_surface())
+        write_scan_report(args.report, {k: v for k, v in scan.items() if v is not None}, observations,
+                          camera_centres_in_obj=result.camera_centres_in_obj(), truth=job.report_truth,
+                          **report_extras)
     if not args.quiet:
-        print(summary(result.to_json()), file=sys.stderr)
+        print(segment_summary(scan) if isinstance(result, LineResult) else summary(scan), file=sys.stderr)
     return EXIT_OK
 
 

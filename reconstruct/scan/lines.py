@@ -32,6 +32,7 @@ from reconstruct.scan.depth import depth_checked_solve
 from reconstruct.scan.gauge import gauge_masks
 from reconstruct.scan.inputs import ProblemInputs, build_model, perpendicular_px
 from reconstruct.scan.options import MODES
+from reconstruct.scan.result import angles_deg, per_frame_id, run_json, solution_json
 from reconstruct.scan.starts import flat_start
 
 
@@ -132,6 +133,9 @@ class LineResult(Outcome):
     iterations : int
     rejected : (N,) bool
     reflected : bool, the depth-reversed solution was kept.
+    camera : the known camera (its ``source`` and ``image_size`` go to scan.json).
+    stages : list with the one stage dict, as :class:`~reconstruct.scan.result.ScanResult`'s
+        (``reflection``: the depth check's verdict, None without it).
     """
 
     status: str
@@ -143,6 +147,8 @@ class LineResult(Outcome):
     iterations: int = 0
     rejected: np.ndarray | None = None
     reflected: bool = False
+    camera: Camera | None = None
+    stages: list = field(default_factory=list)
 
     @property
     def usable(self) -> bool:
@@ -170,7 +176,7 @@ class LineResult(Outcome):
         return -np.einsum("jba,jb->ja", R, t)
 
     def observations(self) -> dict:
-        """The report contract's observations (as ``SfmResult.observations``): ``frame`` (frame
+        """The report contract's observations (as ``ScanResult.observations``): ``frame`` (frame
         id), ``point`` (model point index: tracks first, then two per segment), ``uv_observed``,
         ``uv_predicted``, ``rejected``, plus ``is_endpoint``."""
         rejected = np.zeros(len(self.inputs.uv), bool) if self.rejected is None else self.rejected
@@ -198,43 +204,55 @@ class LineResult(Outcome):
         pts = ~self.inputs.is_endpoint
         return {k: v[pts] for k, v in self.observations().items() if k != "is_endpoint"}
 
-    def rms_px(self) -> float:
-        """RMS image error (pixels) over the observations not rejected, one term per observation:
-        ``|predicted - observed|`` for a point, the distance from its observed line for an endpoint
-        (the report's ``image_rms_px``)."""
+    def image_errors_px(self) -> np.ndarray:
+        """``(n_used,)`` image error (pixels) of each observation not rejected: ``|predicted -
+        observed|`` for a point, the distance from its observed line for an endpoint."""
         inp, uv = self.inputs, self.model.project(self.params)
-        sq = np.sum((uv - inp.uv) ** 2, axis=1)
-        e = inp.is_endpoint
-        sq[e] = perpendicular_px(inp, uv) ** 2
-        used = np.ones(len(sq), bool) if self.rejected is None else ~self.rejected
-        return float(np.sqrt(np.mean(sq[used]))) if used.any() else float("nan")
+        err = np.linalg.norm(uv - inp.uv, axis=1)
+        err[inp.is_endpoint] = np.abs(perpendicular_px(inp, uv))
+        return err if self.rejected is None else err[~self.rejected]
+
+    def rms_px(self) -> float:
+        """RMS of :meth:`image_errors_px` (the report's ``image_rms_px``)."""
+        err = self.image_errors_px()
+        return float(np.sqrt(np.mean(err ** 2))) if err.size else float("nan")
 
     def to_json(self) -> dict:
-        """A JSON-ready summary: status, iterations, image errors (``rms_px`` as :meth:`rms_px`),
-        angles (``angles_deg`` per frame id ``0..max``, null for a frame without observations),
-        ``c`` (the object-frame point on the rotation axis), points and segments."""
-        angles = self.angles_deg()
-        if angles is not None:
-            by_id = [None] * (int(self.inputs.frame_ids.max()) + 1)
-            for fid, a in zip(self.inputs.frame_ids, angles):
-                by_id[int(fid)] = float(a)
-            angles = by_id
-        pts = ~self.inputs.is_endpoint
-        r = self.model.project(self.params)[pts] - self.inputs.uv[pts]
-        return {"status": self.status, "message": self.message, "usable": self.usable,
-                "mode": "turntable" if self.model.motion == "turntable" else "free",
-                "iterations": int(self.iterations), "reflected": self.reflected,
-                "rms_px": _json_number(self.rms_px()),
-                "perp_rms_px": _json_number(self.perpendicular_rms_px()),
-                "point_rms_px": float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if r.size else None,
-                "rejected": int(0 if self.rejected is None else self.rejected.sum()),
-                "frame_ids": self.inputs.frame_ids.tolist(),
-                "angles_deg": angles, "c": self.model.value(self.params, "c").tolist(),
-                "points": [{"track": int(t), "xyz": x.tolist()}
-                           for t, x in zip(self.inputs.track_ids, self.points_xyz())],
-                "segments": [{"segment": int(sid), "xyz1": e[0].tolist(), "xyz2": e[1].tolist()}
-                             for sid, e in zip(self.inputs.segment_ids, self.segments_xyz())],
-                "history": [{k: _json_number(v) for k, v in h.items()} for h in self.history]}
+        """The ``scan.json`` content: the keys of :meth:`ScanResult.to_json
+        <reconstruct.scan.result.ScanResult.to_json>` (one schema; ``rms_px`` and
+        ``median_error_px`` over :meth:`image_errors_px`; ``point_sigma`` and ``sigma`` null, not
+        computed), and the segments' own: ``reflected``, ``perp_rms_px``,
+        ``point_rms_px``, ``frame_ids`` and ``segments`` (``xyz1``, ``xyz2`` per segment id)."""
+        inp, m, p = self.inputs, self.model, self.params
+        out = run_json(self.status, self.message, self.usable,
+                       "turntable" if m.motion == "turntable" else "free", False, self.camera,
+                       self.iterations, self.history, self.stages, int(self.reflected), "flat")
+        out.update(solution_json(m, p, self.camera, per_frame_id(
+            inp.frame_ids, angles_deg(m, p), int(inp.frame_ids.max()) + 1)))
+        pts = ~inp.is_endpoint
+        r = m.project(p)[pts] - inp.uv[pts]
+        rejected = np.zeros(len(inp.uv), bool) if self.rejected is None else self.rejected
+        X = self.points_xyz()
+        err = self.image_errors_px()
+        out.update({
+            "rms_px": _json_number(self.rms_px()),
+            "median_error_px": _json_number(float(np.median(err))) if err.size else None,
+            "point_sigma": None, "size": _json_number(float(np.sqrt(np.mean(np.sum(
+                (X - X.mean(0)) ** 2, axis=1))))) if len(X) else None, "sigma": None,
+            "observations": int(m.n_observations), "rejected": int(rejected.sum()),
+            "tracks_with_rejections": int(len(set(inp.track_ids[inp.ipoint[rejected & pts]]))),
+            "n_frames": int(m.n_frames), "n_points": int(inp.n_track_points),
+            "tracks_dropped": 0, "tracks_rejected": 0,
+            "points": [{"track": int(t), "xyz": x.tolist()} for t, x in zip(inp.track_ids, X)],
+            # segments add keys
+            "reflected": self.reflected,
+            "perp_rms_px": _json_number(self.perpendicular_rms_px()),
+            "point_rms_px": float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if r.size else None,
+            "frame_ids": inp.frame_ids.tolist(),
+            "segments": [{"segment": int(sid), "xyz1": e[0].tolist(), "xyz2": e[1].tolist()}
+                         for sid, e in zip(inp.segment_ids, self.segments_xyz())],
+        })
+        return out
 
 
 def _json_number(v):
@@ -297,13 +315,14 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
         return solve(model, x, SolveOptions(solver=options.solver, max_iterations=iterations,
                                             reject_sigma=reject, metrics=metrics))
 
-    reflected = False
+    reflected, verdict = False, None
     if options.depth_check:
         probe, res, verdict = depth_checked_solve(
             model, p0, run, options.depth_probe_iterations, options.max_iterations, options.reject_sigma,
             SolveOptions(reject_sigma=options.reject_sigma), metrics)
         if verdict is None:
-            return LineResult(probe.status, probe.message, inputs, model, p0, probe.history, probe.iterations)
+            return LineResult(probe.status, probe.message, inputs, model, p0, probe.history, probe.iterations,
+                              camera=camera, stages=[stage_summary(model, probe, None)])
         reflected = verdict["reflected"]
         history = probe.history + [dict(h, iteration=h["iteration"] + probe.iterations) for h in res.history[1:]]
         iterations = probe.iterations + res.iterations
@@ -312,4 +331,14 @@ def reconstruct_segments(inputs: ProblemInputs, camera: Camera, options: LineSfm
         history, iterations = res.history, res.iterations
     status = OK if res.usable else res.status
     return LineResult(status, res.message, inputs, model, res.params, history, iterations,
-                      res.rejected, reflected)
+                      res.rejected, reflected, camera, [stage_summary(model, res, verdict, iterations)])
+
+
+def stage_summary(model: TurntableModel, res, verdict: dict | None, iterations: int | None = None) -> dict:
+    """The stage dict of scan.json's ``stages`` for a solve of ``model`` in one batch."""
+    return {"n_frames": int(model.n_frames), "n_points": int(model.n_points),
+            "iterations": int(res.iterations if iterations is None else iterations),
+            "cost": float(res.cost), "status": res.status,
+            "depth_reversed": bool(verdict and verdict["reflected"]),
+            "discarded_iterations": int(verdict["discarded_iterations"]) if verdict else 0,
+            "reflection": verdict, "superseded": False}

@@ -1,4 +1,4 @@
-"""What a scan returns: :class:`SfmResult`, which keeps its inputs, and its ``scan.json`` (``to_json``)."""
+"""What a scan returns: :class:`ScanResult`, which keeps its inputs, and its ``scan.json`` (``to_json``)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from reconstruct.scan.options import SfmOptions
 
 
 @dataclass
-class SfmResult(Outcome):
+class ScanResult(Outcome):
     """Outcome of :func:`reconstruct`; keeps its inputs so reports need no recomputation.
 
     Attributes
@@ -95,12 +95,8 @@ class SfmResult(Outcome):
         return float(np.median(np.linalg.norm(self.residuals_px()[~self.rejected], axis=1)))
 
     def angles_deg(self) -> np.ndarray:
-        """Per model frame, degrees: the turntable angle, or for free motion the signed rotation
-        angle of ``R_j`` about the mean rotation axis, unwrapped over the frames."""
-        if self.model.motion == "turntable":
-            return np.degrees(self.params.frames[:, 0])
-        rotvec = _rotvecs(self.model.value(self.params, "q_j"))
-        return np.degrees(np.unwrap(rotvec @ mean_axis(rotvec)))
+        """Per model frame, degrees (:func:`angles_deg`)."""
+        return angles_deg(self.model, self.params)
 
     def cam_from_object(self):
         """Per model frame ``R (n, 3, 3)``, ``t (n, 3)`` with ``p_in_cam = R p_in_obj + t``."""
@@ -130,35 +126,20 @@ class SfmResult(Outcome):
                 "rejected": self.rejected}
 
     def per_frame_id(self, values) -> list:
-        """``values (n_frames,)`` per model frame as a list over the frame ids ``0..max``, None for
-        an id without a model frame."""
-        out = [None] * (int(self.tracks.frame.max()) + 1)
-        for fid, v in zip(self.frame_ids, values):
-            out[int(fid)] = _plain(v)
-        return out
+        """``values (n_frames,)`` per model frame as a list over the frame ids ``0..max`` of the
+        tracks, None for an id without a model frame."""
+        return per_frame_id(self.frame_ids, values, int(self.tracks.frame.max()) + 1)
 
     def to_json(self) -> dict:
         """The ``scan.json`` content (docs/turntable-scan.md), JSON-ready."""
-        out = {"status": self.status, "message": self.message, "usable": self.usable,
-               "mode": self.options.mode, "refine_camera": self.options.refine_camera,
-               "camera_source": self.camera.source, "iterations": int(self.iterations),
-               "history": [{k: _plain(v) for k, v in h.items()} for h in self.history],
-               "stages": [{k: ({a: _plain(b) for a, b in v.items()} if isinstance(v, dict) else _plain(v))
-                           for k, v in st.items()} for st in self.stages],
-               "depth_reversals": int(self.depth_reversals),
-               "angle_start": self.angle_start}
+        out = run_json(self.status, self.message, self.usable, self.options.mode,
+                       self.options.refine_camera, self.camera, self.iterations, self.history,
+                       self.stages, self.depth_reversals, self.angle_start)
         if self.model is None:
             return out
         m, p = self.model, self.params
-        angles = self.per_frame_id(self.angles_deg())
-        K = m.K(p)
+        out.update(solution_json(m, p, self.camera, self.per_frame_id(self.angles_deg())))
         out.update({
-            "angles_deg": angles,
-            "f_px": m.f_px(p), "K": K.tolist(), "pp": K[:2, 2].tolist(),
-            "k": m.value(p, "k").tolist(), "q_cam_table": m.value(p, "q_cam_table").tolist(),
-            "t_cam_table": m.t_cam_table(p).tolist(), "c": m.value(p, "c").tolist(),
-            "tilt_deg": m.tilt_deg(p), "distance": m.distance(p),
-            "image_size": None if self.camera.image_size is None else list(self.camera.image_size),
             "rms_px": self.rms_px, "median_error_px": self.median_error_px(),
             "point_sigma": _plain(self.point_sigma), "size": _plain(self.size),
             "sigma": None if self.sigma is None else dict(
@@ -177,6 +158,50 @@ class SfmResult(Outcome):
         if errors is not None:
             out["err3d"] = errors
         return out
+
+
+def run_json(status: str, message: str, usable: bool, mode: str, refine_camera: bool, camera: Camera,
+             iterations: int, history: list, stages: list, depth_reversals: int, angle_start: str) -> dict:
+    """The first keys of every ``scan.json`` (points, segments or both): how the scan ran and its
+    verdict (docs/turntable-scan.md)."""
+    return {"status": status, "message": message, "usable": usable, "mode": mode,
+            "refine_camera": refine_camera, "camera_source": camera.source, "iterations": int(iterations),
+            "history": [{k: _plain(v) for k, v in h.items()} for h in history],
+            "stages": [{k: ({a: _plain(b) for a, b in v.items()} if isinstance(v, dict) else _plain(v))
+                        for k, v in st.items()} for st in stages],
+            "depth_reversals": int(depth_reversals), "angle_start": angle_start}
+
+
+def solution_json(model: TurntableModel, params: Params, camera: Camera, angles_by_id: list) -> dict:
+    """The motion and camera keys of every ``scan.json``: ``angles_deg`` (``angles_by_id``, per frame
+    id), ``f_px``, ``K``, ``pp``, ``k``, ``q_cam_table``, ``t_cam_table``, ``c``, ``tilt_deg``,
+    ``distance``, ``image_size``."""
+    m, p = model, params
+    K = m.K(p)
+    return {"angles_deg": angles_by_id,
+            "f_px": m.f_px(p), "K": K.tolist(), "pp": K[:2, 2].tolist(),
+            "k": m.value(p, "k").tolist(), "q_cam_table": m.value(p, "q_cam_table").tolist(),
+            "t_cam_table": m.t_cam_table(p).tolist(), "c": m.value(p, "c").tolist(),
+            "tilt_deg": m.tilt_deg(p), "distance": m.distance(p),
+            "image_size": None if camera.image_size is None else list(camera.image_size)}
+
+
+def angles_deg(model: TurntableModel, params: Params) -> np.ndarray:
+    """``(n_frames,)`` degrees: the turntable angle, or for free motion the signed rotation angle of
+    ``R_j`` about the mean rotation axis, unwrapped over the frames."""
+    if model.motion == "turntable":
+        return np.degrees(params.frames[:, 0])
+    rotvec = _rotvecs(model.value(params, "q_j"))
+    return np.degrees(np.unwrap(rotvec @ mean_axis(rotvec)))
+
+
+def per_frame_id(frame_ids: np.ndarray, values, n_ids: int) -> list:
+    """``values (n_frames,)``, one per ``frame_ids``, as a list over the frame ids ``0..n_ids-1``
+    (JSON-ready), None for an id without a frame."""
+    out = [None] * n_ids
+    for fid, v in zip(frame_ids, values):
+        out[int(fid)] = _plain(v)
+    return out
 
 
 def truth_rows(track_ids: np.ndarray, truth_points: np.ndarray):

@@ -57,7 +57,7 @@ from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.status import NO_PARALLAX
 from reconstruct.scan.depth import ambiguous, turn_to_convention
 from reconstruct.scan.options import SfmOptions
-from reconstruct.scan.result import SfmResult
+from reconstruct.scan.result import ScanResult
 from reconstruct.scan.sigmas import covariance_solve, fitted_noise, point_sigma_median, scan_sigmas
 from reconstruct.scan.stages import _Problem, _solve_stage, compact
 from reconstruct.scan.starts import PAIRS_MIN_STEP_DEG, pair_step_angles
@@ -133,7 +133,7 @@ def check_start(start, state: "_Problem") -> None:
 
 
 def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = None,
-                truth_points=None, sqrt_info=None, start: Params | None = None) -> SfmResult:
+                truth_points=None, sqrt_info=None, start: Params | None = None) -> ScanResult:
     """Structure and motion from point tracks.
 
     Parameters
@@ -153,7 +153,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
 
     Returns
     -------
-    SfmResult
+    ScanResult
         Status ``"ok"``; ``"no_parallax"`` when no track moves ``MIN_PARALLAX_PX``; the engine
         status of a failed solve; or, for a converged one that is not to be trusted,
         ``"behind_camera"``, ``"ambiguous"`` or ``"uncertain"`` (:func:`usability`; the model and
@@ -171,7 +171,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
         if truth_points.ndim != 2 or truth_points.shape[1] != 3 or np.any(np.isinf(truth_points)):
             raise ValueError(f"truth_points must be an (n, 3) array (NaN rows: no true point), got "
                              f"shape {truth_points.shape}")
-    base = SfmResult("", "", tracks, camera, options, truth_points=truth_points)
+    base = ScanResult("", "", tracks, camera, options, truth_points=truth_points)
     parallax = max_parallax_px(tracks)
     if parallax < MIN_PARALLAX_PX:
         base.status = NO_PARALLAX
@@ -263,7 +263,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
     notes = [why] * bool(why) + [res.message] + [
         f"{dropped} points left by the rejection with fewer than three observations are not reported"] * bool(dropped) + [
         f"no standard deviations: {cov.message}"] * (cov.covariance is None)
-    return SfmResult(status, "; ".join(notes), tracks, camera,
+    return ScanResult(status, "; ".join(notes), tracks, camera,
                      options, m_final, params, data.frame_ids, data.track_ids[pts_sorted], data.rows[obs],
                      rejected.copy(), history, offset, stages, reversals, truth_points,
                      int(state.point_bad.sum()), base.angle_start, point_sigma, size,

@@ -91,7 +91,7 @@ def scan_sigmas(model: TurntableModel, params: Params, result: Result, sigma: fl
     Returns
     -------
     dict: ``angles_deg (n_frames,)`` per model frame (free motion: of the angle about the mean axis,
-    :meth:`SfmResult.angles_deg`), ``f_px``, ``pp (2,)``, ``k (2,)``, ``c (3,)``, ``t_cam_table (3,)``,
+    :meth:`ScanResult.angles_deg`), ``f_px``, ``pp (2,)``, ``k (2,)``, ``c (3,)``, ``t_cam_table (3,)``,
     ``tilt_deg``, ``distance``; ``gauge``: ``{quantity: why}`` for those set to None.
     """
     if not result.usable or result.covariance is None:

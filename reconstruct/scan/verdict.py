@@ -7,7 +7,7 @@ from reconstruct.geometry.status import AMBIGUOUS, BEHIND_CAMERA, OK, UNCERTAIN
 from reconstruct.scan.depth import AMBIGUOUS_CHI2, ambiguous
 
 
-#: a structure whose points' standard deviation (``SfmResult.point_sigma``) exceeds this fraction of
+#: a structure whose points' standard deviation (``ScanResult.point_sigma``) exceeds this fraction of
 #: its size is not determined by the data. Generous: on the paper's sphere test, 8 frames of 1
 #: degree at 1 px (seed 0), it is 35 % with free motion (which is ``ambiguous`` there) and 26 % on the
 #: turntable (it scales with the noise)
@@ -21,7 +21,7 @@ def usability(stages: list, behind: int, point_sigma: float, size: float) -> tup
     ----------
     stages : the stage dicts of :func:`reconstruct` (``reflection`` from :func:`reflection_verdict`).
     behind : observations behind the camera at the solution.
-    point_sigma, size : :class:`SfmResult`'s, scene units.
+    point_sigma, size : :class:`ScanResult`'s, scene units.
 
     Returns
     -------
