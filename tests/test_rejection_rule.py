@@ -21,7 +21,8 @@ from calib.target import DotGrid
 from reconstruct.engine import SolveOptions, solve
 from reconstruct.geometry.model import TurntableModel, recommended_masks
 from reconstruct.geometry.rotations import quat_from_scipy
-from reconstruct.scan.sfm import SfmOptions, bad_tracks
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.stages import bad_tracks
 from turntable_sim.presets import simulate
 
 #: the paper's threshold (section 4.2), in standard deviations of the noise

@@ -10,7 +10,9 @@ import pytest
 from reconstruct.features.tracks import Tracks
 from reconstruct.geometry.rotations import rz
 from reconstruct.output.export import colmap_text, nerfstudio_transforms
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.sfm import reconstruct
 from turntable_sim.presets import simulate
 
 K_GEN = np.array([[905.0, 0, 321.0], [0, 890.0, 238.0], [0, 0, 1]])

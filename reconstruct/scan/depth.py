@@ -12,6 +12,7 @@ from reconstruct.geometry.align import align_similarity
 from reconstruct.geometry.model import TurntableModel
 from reconstruct.geometry.problem import Params
 from reconstruct.geometry.rotations import quat_from_matrix, rz
+from reconstruct.scan.gauge import _focal_blocks
 from reconstruct.scan.sigmas import residual_sigma
 
 
@@ -66,9 +67,10 @@ def camera_in_front(model: TurntableModel, params: Params) -> Params:
     out.points[...] = params.points @ S_y
     _, c_sl = model.block("c")
     out.globals_[c_sl] = params.globals_[c_sl] @ S_y
-    if model.projection == "p1":
-        _, f_sl = model.block("f")
-        out.globals_[f_sl] = -params.globals_[f_sl]
+    if model.projection in ("p1", "opencv"):
+        for name in _focal_blocks(model):
+            _, f_sl = model.block(name)
+            out.globals_[f_sl] = -params.globals_[f_sl]
         _, t_sl = model.block("t")
         out.globals_[t_sl] = S @ params.globals_[t_sl]
     else:

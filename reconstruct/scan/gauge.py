@@ -22,14 +22,21 @@ def scale_component(model: TurntableModel, params: Params) -> int:
     return int(np.argmax(np.abs(params.points[0] - centre)))
 
 
-def gauge_masks(model: TurntableModel, params: Params, refine_camera: bool = False):
+def _focal_blocks(model: TurntableModel) -> tuple:
+    """The focal-length blocks of a P1 or OpenCV-projection model (``f``, or ``fx`` and ``fy``)."""
+    return tuple(b.name for b in model.global_blocks if b.name in ("f", "fx", "fy"))
+
+
+def gauge_masks(model: TurntableModel, params: Params, refine_camera: bool = False,
+                refine_intrinsics: bool = True):
     """``(point_active, frame_active, global_active)`` of a scan: the one gauge fix of every scan
     driver (points, segments, both, and the starts' probes).
 
     ``recommended_masks(..., "sfm")`` with ``refine_camera``, else ``"sfm_known_camera"``, for the
     turntable; for rigid motion frame 0's pose and the scale component of point 0
     (:func:`scale_component`), the other frames' poses free, and with ``refine_camera`` the focal
-    length. A frame that no observation of ``model`` sees keeps its start.
+    length (``f``, or ``fx`` and ``fy``); ``refine_intrinsics`` False holds the focal length (and
+    P2's ``s, eta``) at the camera's. A frame that no observation of ``model`` sees keeps its start.
     """
     pa, fa, ga = recommended_masks(model, "sfm" if refine_camera else "sfm_known_camera", params)
     if model.motion == "rigid":
@@ -37,6 +44,10 @@ def gauge_masks(model: TurntableModel, params: Params, refine_camera: bool = Fal
         fa[0] = False
         pa[0, scale_component(model, params)] = False
         if refine_camera:
-            ga[model.block("f")[1]] = True
+            for name in _focal_blocks(model):
+                ga[model.block(name)[1]] = True
+    if refine_camera and not refine_intrinsics:
+        for name in _focal_blocks(model) + (("s", "eta") if model.projection == "p2" else ()):
+            ga[model.block(name)[1]] = False
     fa[np.bincount(model.iframe, minlength=model.n_frames) == 0] = False
     return pa, fa, ga

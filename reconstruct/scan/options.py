@@ -59,6 +59,8 @@ class SfmOptions:
     truth_metrics : tuple of {"similarity", "affine", "projective"}, 3D errors recorded per iteration
         when the truth is given (projective is slow: off by default).
     progress : bool, tqdm bars over stages and iterations.
+    refine_intrinsics : bool, with ``refine_camera``: also the focal length (False: only the pose,
+        the intrinsics of e.g. an OpenCV YAML kept as they are).
     """
 
     mode: str = "turntable"
@@ -80,6 +82,7 @@ class SfmOptions:
     sigma_px: float = 1.0
     truth_metrics: tuple = ("similarity",)
     progress: bool = False
+    refine_intrinsics: bool = True
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the first option out of range."""

@@ -154,6 +154,9 @@ class ScanResult(Outcome):
             "points": [{"track": int(tid), "xyz": xyz.tolist()}
                        for tid, xyz in zip(self.track_ids, p.points)],
         })
+        if m.projection == "opencv":  # a camera P1/P2 cannot hold: its COLMAP model and OpenCV's dist
+            out.update(model=m.camera_model, params=m.camera_params(p).tolist(),
+                       dist=m.dist_coeffs(p).tolist())
         errors = self.alignment_errors()
         if errors is not None:
             out["err3d"] = errors
@@ -180,7 +183,7 @@ def solution_json(model: TurntableModel, params: Params, camera: Camera, angles_
     K = m.K(p)
     return {"angles_deg": angles_by_id,
             "f_px": m.f_px(p), "K": K.tolist(), "pp": K[:2, 2].tolist(),
-            "k": m.value(p, "k").tolist(), "q_cam_table": m.value(p, "q_cam_table").tolist(),
+            "k": m.dist_coeffs(p)[:2].tolist(), "q_cam_table": m.value(p, "q_cam_table").tolist(),
             "t_cam_table": m.t_cam_table(p).tolist(), "c": m.value(p, "c").tolist(),
             "tilt_deg": m.tilt_deg(p), "distance": m.distance(p),
             "image_size": None if camera.image_size is None else list(camera.image_size)}

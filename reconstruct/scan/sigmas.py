@@ -77,7 +77,7 @@ def gauge_reasons(model: TurntableModel) -> dict:
     frame 0 at the given camera, whose ``t_cam_table``, ``distance`` and ``c`` are then fixed, 0)."""
     if model.motion != "turntable":
         return {}
-    names = ("t",) if model.projection == "p1" else ("t_xy", "eta")
+    names = ("t_xy", "eta") if model.projection == "p2" else ("t",)
     pose = any(model.global_active[model.block(b)[1]].any() for b in names)
     return dict(CAMERA_GAUGE_REASONS) if pose else {}
 

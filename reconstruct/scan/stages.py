@@ -61,8 +61,10 @@ class _Problem:
     def __init__(self, data: _Data, camera: Camera, options: SfmOptions):
         self.data, self.camera, self.options = data, camera, options
         self.motion = "turntable" if options.mode == "turntable" else "rigid"
-        self.projection = ("p1" if (options.mode == "free" and options.refine_camera)
+        self.projection = ("opencv" if camera.intrinsics is not None
+                           else "p1" if (options.mode == "free" and options.refine_camera)
                            else options.projection)
+        self.camera_model = camera.camera_model if camera.intrinsics is not None else None
         self.n_frames, self.n_points = data.frame_ids.size, data.track_ids.size
         full = self.model(np.arange(self.n_frames), np.arange(self.n_points),
                           np.arange(data.iframe.size))
@@ -77,7 +79,8 @@ class _Problem:
         d = self.data
         return TurntableModel(np.searchsorted(points, d.ipoint[obs]), np.searchsorted(frames, d.iframe[obs]),
                               d.uv[obs], n_points=points.size, n_frames=frames.size, motion=self.motion,
-                              projection=self.projection, sqrt_info=d.sqrt_info[obs])
+                              projection=self.projection, camera_model=self.camera_model,
+                              sqrt_info=d.sqrt_info[obs])
 
     def window(self, n: int):
         """Frames ``0..n-1``, the points with two or more observations among them, and those
@@ -98,10 +101,10 @@ class _Problem:
         rank[points] = np.arange(points.size)
         m = TurntableModel(rank[d.ipoint[obs]], d.iframe[obs], d.uv[obs], n_points=points.size,
                            n_frames=frames.size, motion=self.motion, projection=self.projection,
-                           sqrt_info=d.sqrt_info[obs])
+                           camera_model=self.camera_model, sqrt_info=d.sqrt_info[obs])
         p0 = Params(self.params.points[points].copy(), self.params.frames[frames].copy(),
                     self.params.globals_.copy())
-        return m.with_masks(*gauge_masks(m, p0, self.options.refine_camera)), p0
+        return m.with_masks(*gauge_masks(m, p0, self.options.refine_camera, self.options.refine_intrinsics)), p0
 
     def snapshot(self) -> tuple:
         """Copies of the running estimate and its flags, for :meth:`restore`."""

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from reconstruct.geometry import cameras
 from reconstruct.geometry.model import TurntableModel
 from reconstruct.geometry.problem import Params
 from reconstruct.geometry.rig import Camera
@@ -18,8 +19,12 @@ if TYPE_CHECKING:                   # the stages' compacted tracks are read here
 
 
 def camera_globals(model: TurntableModel, camera: Camera) -> Params:
-    """Neutral parameters of ``model`` carrying ``camera`` in its globals (P1 or P2)."""
+    """Neutral parameters of ``model`` carrying ``camera`` in its globals (P1, P2 or OpenCV's)."""
     t = np.asarray(camera.t_cam_table)
+    if model.projection == "opencv":
+        values = dict(zip(cameras.CAMERA_MODELS[model.camera_model],
+                          cameras.params_from_full(model.camera_model, camera.intrinsics)))
+        return model.initial_params(q_cam_table=np.asarray(camera.q_cam_table), t=t, **values)
     values = dict(q_cam_table=np.asarray(camera.q_cam_table), pp=np.asarray(camera.pp),
                   k=np.asarray(camera.k))
     if model.projection == "p1":
@@ -115,9 +120,7 @@ def pair_step_angles(data: _Data, camera: Camera) -> np.ndarray | None:
     The camera (intrinsics, distortion, ``R_cam_table``, ``t_cam_table``) is taken as known.
     """
     import cv2
-    K = np.array([[camera.f_px, 0, camera.pp[0]], [0, camera.f_px, camera.pp[1]], [0, 0, 1.0]])
-    dist = np.array([camera.k[0], camera.k[1], 0.0, 0.0])
-    x = cv2.undistortPoints(data.uv.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    x = cv2.undistortPoints(data.uv.reshape(-1, 1, 2), camera.K(), camera.dist()).reshape(-1, 2)
     R_ct, t_ct = quat_to_matrix(np.asarray(camera.q_cam_table)), np.asarray(camera.t_cam_table)
     F, P = data.frame_ids.size, data.track_ids.size
     row = np.full((F, P), -1, np.int64)
