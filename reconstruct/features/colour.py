@@ -95,7 +95,7 @@ def point_colours(images, frame: np.ndarray, point: np.ndarray, uv: np.ndarray, 
 
 
 def result_colours(result, images) -> np.ndarray:
-    """:func:`point_colours` of an :class:`~reconstruct.scan.sfm.SfmResult`: ``images`` indexed by
+    """:func:`point_colours` of an :class:`~reconstruct.scan.result.ScanResult`: ``images`` indexed by
     frame id (the k-th image is frame k), observations the 3-sigma pass kept."""
     model = result.model
     return point_colours(images, result.frame_ids[model.iframe], model.ipoint, model.uv,

@@ -210,7 +210,7 @@ def close_loop(tracks: Tracks, cameras, frame_ids: np.ndarray, track_ids: np.nda
 
 
 def close_loop_of_result(result, images=None, options: LoopOptions = LoopOptions()) -> LoopClosure:
-    """:func:`close_loop` of an :class:`~reconstruct.scan.sfm.SfmResult` (its tracks, cameras, points,
+    """:func:`close_loop` of an :class:`~reconstruct.scan.result.ScanResult` (its tracks, cameras, points,
     angles and axis point ``c``)."""
     return close_loop(result.tracks, ViewCameras.of_result(result), result.frame_ids, result.track_ids,
                       result.points_xyz, result.angles_deg(),
@@ -228,7 +228,7 @@ def reconstruct_closed(tracks: Tracks, camera, options, truth_points=None, image
 
     Returns
     -------
-    (result, loop) : the :class:`~reconstruct.scan.sfm.SfmResult` of the last solve and the
+    (result, loop) : the :class:`~reconstruct.scan.result.ScanResult` of the last solve and the
     :class:`LoopClosure` (None when the first solve has no solution).
     """
     result = reconstruct(tracks, camera, options, truth_points=truth_points)

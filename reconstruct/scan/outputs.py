@@ -1,6 +1,6 @@
 """What ``turntable-scan`` writes beside the solve: colours, the surface, the hand-off files.
 
-:func:`scan_files` turns a usable :class:`~reconstruct.scan.sfm.SfmResult` and the images it came
+:func:`scan_files` turns a usable :class:`~reconstruct.scan.result.ScanResult` and the images it came
 from into the ``{name: content}`` set that :func:`reconstruct.output.export.write_all` writes
 atomically, and the ``scan.json`` dict with ``loop`` and ``surface``:
 
@@ -112,7 +112,7 @@ def scan_files(result, out_dir, image_paths=None, copy_images: bool = False, mas
 
     Parameters
     ----------
-    result : usable SfmResult.
+    result : usable ScanResult.
     out_dir : the output folder the files will be written to (for the relative image paths).
     image_paths : list of paths, the k-th image is frame k; None for tracks input (no colours,
         no surface, no ``transforms.json``).

@@ -62,7 +62,7 @@ class ViewCameras:
 
     @classmethod
     def of_result(cls, result) -> "ViewCameras":
-        """The cameras of an :class:`~reconstruct.scan.sfm.SfmResult`'s model frames."""
+        """The cameras of an :class:`~reconstruct.scan.result.ScanResult`'s model frames."""
         R, t = result.cam_from_object()
         model = result.model
         return cls(model.K(result.params), np.asarray(model.dist_coeffs(result.params), float), R, t,
