@@ -26,7 +26,8 @@ from scipy.spatial import cKDTree
 from reconstruct.geometry.align import apply_homogeneous, align_similarity
 from reconstruct.scan.cli import truth_for_tracker
 from reconstruct.scan.loop import reconstruct_closed
-from reconstruct.scan.sfm import Camera, SfmOptions
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
 from reconstruct.scan.surface import ViewCameras, result_seeds, segment_object, temporal_range, visual_hull
 from reconstruct.features.tracking import track_monotonicity
 from turntable_sim.presets import build_rig, resolve, simulate

@@ -28,7 +28,8 @@ from reconstruct.features.images import list_images
 from reconstruct.output.report.render3d import render_views
 from reconstruct.scan.loop import reconstruct_closed
 from reconstruct.scan.outputs import silhouettes
-from reconstruct.scan.sfm import Camera, SfmOptions
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
 from reconstruct.scan.surface import ViewCameras, segment_object, vertex_colours, visual_hull
 
 

@@ -6,7 +6,9 @@ from scipy.spatial import cKDTree
 
 from reconstruct.features.tracks import Tracks
 from reconstruct.scan.loop import LoopOptions, close_loop_of_result, ncc, reconstruct_closed
-from reconstruct.scan.sfm import Camera, SfmOptions, reconstruct
+from reconstruct.geometry.rig import Camera
+from reconstruct.scan.options import SfmOptions
+from reconstruct.scan.sfm import reconstruct
 from turntable_sim.presets import simulate
 
 SPLIT = 1000      # the second piece of a split track gets id + SPLIT
