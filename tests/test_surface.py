@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from reconstruct.scan.surface import (ViewCameras, largest_component_filled, signed_distance_px,
-                                      temporal_range, vertex_colours, visual_hull)
+from reconstruct.scan.surface import (ViewCameras, hull_field, largest_component_filled,
+                                      signed_distance_px, temporal_range, touches_border,
+                                      vertex_colours, visual_hull)
 from turntable_sim.rig import make_rig
 
 RADIUS = 50.0
@@ -82,6 +83,18 @@ def test_vertex_colours_come_from_the_facing_views(ring):
     # a vertex facing view 0's camera takes the median over the views around it
     front = np.argmax(surface.vertices @ cams.centres_in_obj()[0])
     assert colours[front, 0] in range(0, 240, 5)
+
+
+def test_outside_the_image_is_carved_unless_the_object_is_cut_off(ring):
+    cams, masks = ring
+    far = np.array([[0.0, 0.0, -2000.0], [0.0, 0.0, 0.0]])       # far below: out of every image
+    # (without the rule no view would carve the first point: it projects inside no image)
+    phi = hull_field(far, masks, cams, clamp_px=5.0)
+    assert phi[0] == -5.0 and phi[1] > 0
+    cut = [m.copy() for m in masks]
+    for m in cut:
+        m[:, :3] = True                                              # every silhouette at the border
+    assert touches_border(cut[0]) and not touches_border(masks[0])
 
 
 def test_temporal_range():

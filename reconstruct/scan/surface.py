@@ -14,7 +14,8 @@ the origin at the centre of the top-left pixel (docs/conventions.md).
   a voxel grid over the points' box and closed by scikit-image's marching cubes at ``phi = 0``.
   The zero level of ``phi`` is the visual hull itself (a point is inside every silhouette iff
   ``phi > 0``), and the signed distances let the cubes place the surface between voxels. A view
-  where a voxel projects outside the image, or behind the camera, does not carve it. A coarse
+  where a voxel projects behind the camera, or outside the image while the silhouette touches the
+  image's border (the object is cut off there), does not carve it. A coarse
   pass finds the hull's box; a fine pass meshes it.
 * **Colour** (:func:`vertex_colours`): the median of the images' colours over the views facing a
   vertex (angle between its normal and the ray to the camera below 60 degrees, inside that view's
@@ -185,11 +186,17 @@ def signed_distance_px(mask: np.ndarray) -> np.ndarray:
     return np.where(mask, inside - 0.5, 0.5 - outside).astype(np.float32)
 
 
+def touches_border(mask: np.ndarray) -> bool:
+    """True when the silhouette reaches the image's border (the object may go on beyond it)."""
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
 def hull_field(points: np.ndarray, masks, cameras: ViewCameras, clamp_px: float) -> np.ndarray:
     """``phi (m,)`` = the minimum over views of the silhouettes' signed distance at the points'
     projections, in pixels, clamped below at ``-clamp_px`` (only values near 0 shape the surface).
-    Views seeing a point behind the camera or outside the image leave it alone; a point no view
-    sees gets ``-clamp_px``."""
+    A view whose silhouette lies inside the image carves what projects outside it; one whose
+    silhouette touches the border (the object is cut off) leaves that alone, as it does points
+    behind the camera; a point no view sees gets ``-clamp_px``."""
     W, H = cameras.image_size
     phi = np.full(len(points), np.inf)
     active = np.arange(len(points))
@@ -202,6 +209,9 @@ def hull_field(points: np.ndarray, masks, cameras: ViewCameras, clamp_px: float)
         s = ndimage.map_coordinates(sd, (uv[inside, 1], uv[inside, 0]), order=1, mode="nearest")
         idx = active[inside]
         phi[idx] = np.minimum(phi[idx], s)
+        if not touches_border(mask):     # the whole object is in view: outside the image is empty
+            gone = active[front & ~inside]
+            phi[gone] = -clamp_px
         active = active[phi[active] > -clamp_px]
     return np.clip(np.where(np.isinf(phi), -clamp_px, phi), -clamp_px, None)
 
