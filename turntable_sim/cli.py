@@ -40,7 +40,7 @@ exit status: 0 done, 2 bad options or impossible rig, 1 file system error.
 """
 
 SCENE_KEYS = {"grid": {"rows", "cols", "pitch", "dot_diameter", "margin"},
-              "object": {"shape", "size", "height", "points", "blob_radius", "visibility"},
+              "object": {"shape", "size", "height", "points", "blob_radius", "visibility", "background"},
               "lines": {"lines", "segments", "size", "slide"}}
 
 
@@ -164,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--height", type=_finite, help=f"can height (default {D['height']})")
     g.add_argument("--points", type=int, metavar="N", help="number of surface points / blobs (default 96)")
     g.add_argument("--blob-radius", type=_finite, help=f"blob radius on the surface (default {D['blob_radius']})")
+    g.add_argument("--background", type=int, metavar="N",
+                   help="N still background features that do not turn (tracks only, not drawn; "
+                        "ids after the points, listed in truth.json background_tracks; default 0)")
 
     g = ap.add_argument_group("lines scene")
     g.add_argument("--lines", choices=("cube", "random"), help="cube: 12 edges + 3 face diagonals; random segments")

@@ -12,7 +12,8 @@ import numpy as np
 from .render import RenderOptions
 from .rig import make_rig, uniform_angles_deg
 from .scenes import GridSpec, Shape, cube_edge_segments, random_segments, spread_points
-from .simulate import Randomness, Simulation, simulate_grid, simulate_lines, simulate_object
+from .simulate import (Randomness, Simulation, add_background, simulate_grid, simulate_lines,
+                       simulate_object)
 from .tracks import TrackOptions
 
 SCENES = ("grid", "object", "lines")
@@ -58,6 +59,7 @@ DEFAULTS = {
     "height": 120.0,             # can height
     "points": 96,                # texture points on the surface
     "blob_radius": 4.0,          # blob radius on the surface (scene units)
+    "background": 0,             # still background features (tracks only, not drawn)
     # lines
     "lines": "cube",             # cube (12 edges + 3 diagonals) | random
     "segments": 15,              # number of random segments
@@ -187,6 +189,9 @@ def simulate_config(cfg: dict, tracks_only: bool = False, progress: bool = False
     common = dict(render=render, track_opts=track_opts, rand=rand, missing=missing,
                   occlusion=float(cfg["occlusion"]), progress=progress)
     scene = cfg["scene"]
+    if int(cfg["background"]) < 0 or (cfg["background"] and scene != "object"):
+        raise ValueError(f"background must be a count >= 0, for object scenes only; got "
+                         f"{cfg['background']} for a {scene} scene")
     if scene == "grid":
         grid = GridSpec(int(cfg["rows"]), int(cfg["cols"]), float(cfg["pitch"]),
                         float(cfg["dot_diameter"]), float(cfg["margin"]))
@@ -198,6 +203,8 @@ def simulate_config(cfg: dict, tracks_only: bool = False, progress: bool = False
             raise ValueError(f"blob_radius must be positive, got {blob_r}")
         pts = spread_points(shape, int(cfg["points"]), 2.5 * blob_r, rand.scene)
         sim = simulate_object(rig, shape, pts, blob_r, **common)
+        if int(cfg["background"]) > 0:
+            sim = add_background(sim, int(cfg["background"]), rand)
     else:
         size = float(cfg["size"])
         if cfg["lines"] == "cube":

@@ -17,7 +17,7 @@ from .render import (RenderOptions, SampleRays, StaticScene, bbox_slices, grid_b
                      grid_content, object_content, render_frame, segment_content, union_slices)
 from .rig import Rig, quat_from_matrix
 from .scenes import GridSpec, Shape
-from .tracks import TrackOptions, make_segment_tracks, make_tracks
+from .tracks import TrackOptions, make_segment_tracks, make_tracks, still_tracks
 
 
 class RigError(ValueError):
@@ -32,7 +32,7 @@ class Randomness:
     seed: int
 
     def __post_init__(self):
-        names = ("rig", "scene", "frames", "image", "tracks")
+        names = ("rig", "scene", "frames", "image", "tracks", "background")
         seqs = np.random.SeedSequence(int(self.seed)).spawn(len(names))
         for name, sq in zip(names, seqs):
             setattr(self, name, np.random.default_rng(sq))
@@ -344,6 +344,23 @@ def simulate_object(rig: Rig, shape: Shape, points: np.ndarray, blob_radius: flo
              "render": None if render is None else render.to_dict()}
     _finish_truth(truth, rig, events, render is not None, track_opts, tracks[outlier][:, :2].astype(int).tolist())
     return Simulation(truth, images, tracks, None, outlier)
+
+
+def add_background(sim: Simulation, count: int, rand: Randomness) -> Simulation:
+    """Add ``count`` still background tracks (:func:`~turntable_sim.tracks.still_tracks`) to an
+    object scene's tracks, with ids after the object's points; ``truth["background_tracks"]`` lists
+    their ids and ``truth["background_px"]`` their true positions. They are not drawn in the
+    images (tracks only)."""
+    t = sim.truth
+    n = len(t["points"])
+    rows, pos = still_tracks(len(t["angles_deg"]), count, n, TrackOptions(**t["track_options"]),
+                             t["image_size"], t["missing_frames"], rand.background)
+    tracks = np.vstack([sim.tracks, rows])
+    order = np.lexsort((tracks[:, 1], tracks[:, 0]))
+    outlier = np.concatenate([sim.outlier, np.zeros(len(rows), bool)])[order]
+    t["background_tracks"] = list(range(n, n + count))
+    t["background_px"] = pos.tolist()
+    return Simulation(t, sim.images, tracks[order], None, outlier)
 
 
 # -- line segments -----------------------------------------------------------------------------------

@@ -103,6 +103,30 @@ def make_tracks(centres_px: np.ndarray, seen: np.ndarray, opts: TrackOptions, im
     return rows.reshape(-1, 4), outlier
 
 
+def still_tracks(n_frames: int, count: int, first_id: int, opts: TrackOptions, image_size,
+                 missing, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Tracks of ``count`` still background features (a table edge, cloth, a cable): fixed image
+    positions, uniform at least 10 px inside the image, that do not turn with the table.
+
+    Each is seen in every frame not in ``missing``, with ``opts.dropout`` and ``opts.noise_px``
+    (no gross outliers). Track ids are ``first_id .. first_id + count - 1``.
+
+    Returns
+    -------
+    rows : (N, 4) float ``frame, track, u, v`` sorted by frame then track.
+    positions_px : (count, 2) the true image positions.
+    """
+    W, H = image_size
+    pos = np.column_stack([rng.uniform(10.0, W - 11.0, count), rng.uniform(10.0, H - 11.0, count)])
+    seen = np.ones((n_frames, count), bool)
+    seen[list(missing)] = False
+    jj, ii = np.nonzero(seen)
+    keep = rng.uniform(size=len(jj)) >= opts.dropout
+    jj, ii = jj[keep], ii[keep]
+    uv = pos[ii] + rng.normal(0.0, 1.0, (len(jj), 2)) * opts.noise_px
+    return np.column_stack([jj, ii + first_id, uv]).astype(float).reshape(-1, 4), pos
+
+
 def make_segment_tracks(ends_px: np.ndarray, seen: np.ndarray, opts: TrackOptions, image_size,
                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Observed segment tracks.

@@ -25,6 +25,7 @@ import numpy as np
 
 from reconstruct.features.images import list_images, read_images
 from reconstruct.features.tracking import KltOptions, track_klt, track_monotonicity
+from reconstruct.features.background import drop_tracks, still_track_ids
 from reconstruct.features.tracks import Tracks, read_segments, read_tracks, write_tracks
 from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.status import INCOMPLETE
@@ -150,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sigma", type=float, default=1.0, metavar="PX",
                     help="observation standard deviation when the tracks carry none (default 1)")
     ap.add_argument("--no-reject", action="store_true", help="no 3-sigma rejection")
+    ap.add_argument("--keep-background", action="store_true",
+                    help="keep still tracks (by default tracks that do not turn with the table are "
+                         "dropped before the solve: reconstruct.features.background)")
     ap.add_argument("--loss", choices=("none", "huber", "cauchy"), default="none",
                     help="robust loss of the point-track solve (default none; docs/reliability.md)")
     ap.add_argument("--copy-images", action="store_true",
@@ -347,6 +351,7 @@ class Job:
     copy_images: bool = False
     masks: list | None = None          # silhouettes given with --masks
     extra_files: dict = field(default_factory=dict)
+    background_tracks_dropped: int | None = None   # still tracks dropped (points; features.background)
 
 
 def read_segment_job(args) -> Job:
@@ -396,6 +401,9 @@ def read_point_job(args) -> Job:
         tracks = track_images(images, args.tracker, not args.quiet, args.input)
         extra["tracks.csv"] = tracks_csv_text(tracks)
     _check_in_image(tracks, camera.image_size)
+    still = [] if args.keep_background else still_track_ids(
+        tracks, float(np.median(tracks.sigma)) if tracks.sigma is not None else args.sigma)
+    tracks = drop_tracks(tracks, still)
     report_truth = truth
     if truth is not None and names is not None:   # tracker ids are not the truth's point ids
         true_xyz = truth_for_tracker(tracks, truth, true_xyz)
@@ -419,7 +427,7 @@ def read_point_job(args) -> Job:
                lambda: build_model(problem_inputs(tracks), "turntable" if args.mode == "turntable"
                                    else "rigid", projection),
                solve, report_truth, None if names is None else [Path(args.input) / name for name in names],
-               args.copy_images, masks, extra)
+               args.copy_images, masks, extra, len(still))
 
 
 def outputs(result, job: Job, out_dir, loop) -> tuple:
@@ -435,7 +443,9 @@ def outputs(result, job: Job, out_dir, loop) -> tuple:
                 dict(segments=result.segments_xyz(), segment_observations=result.segment_observations()))
     products = scan_files(result, out_dir, job.image_paths, copy_images=job.copy_images,
                           masks=job.masks, loop=loop)
-    return (dict(products.files, **job.extra_files), products.scan, result.observations(),
+    scan = dict(products.scan, background_tracks_dropped=job.background_tracks_dropped)
+    products.files["scan.json"] = json.dumps(scan, indent=1, allow_nan=False) + "\n"
+    return (dict(products.files, **job.extra_files), scan, result.observations(),
             dict(point_colours=products.colours, surface=products.report_surface()))
 
 
