@@ -15,11 +15,13 @@ from pathlib import Path
 from calib.calibrate import DISTORTIONS, MOTIONS, PROJECTIONS, CalibrationOptions, calibrate, observe_images
 from calib.io import commit, discard, list_images, read_images, stage_json, stage_opencv_yaml
 from calib.printable import write_target
-from calib.target import TARGET_KINDS, make_target, parse_dictionary, parse_grid, parse_length_mm
+from calib.target import TARGET_KINDS, make_target, parse_dictionary
 from reconstruct.geometry.cameras import CAMERA_MODELS
 from reconstruct.engine.loss import LOSSES
 from reconstruct.geometry.status import TOO_FEW_FRAMES
-from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
+from reconstruct.output.command import (EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, add_common_options,
+                                 arg_type, attach_negative_values, guarded_main, parse_grid, parse_length_mm,
+                                 refuse_inside)
 
 PROG = "calibrate-camera"
 
@@ -44,18 +46,7 @@ exit status: 0 calibrated, 2 bad input (options, images, grid found in too few f
 """
 
 
-def _grid(text):
-    try:
-        return parse_grid(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e))
-
-
-def _length(text):
-    try:
-        return parse_length_mm(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e))
+_grid, _length = arg_type(parse_grid), arg_type(parse_length_mm)
 
 
 def _dictionary(text):
@@ -96,26 +87,13 @@ def _count(text):
 LENGTH_OPTIONS = ("--pitch", "--dot-diameter", "--marker-size")
 
 
-def attach_negative_lengths(argv) -> list:
-    """``argv`` with ``--pitch -1mm`` written ``--pitch=-1mm``: argparse takes a separate
-    ``-1mm`` for an unknown option ("expected one argument"); attached, the value reaches the
-    length parser and its message ("must be > 0")."""
-    out = []
-    for token in argv:
-        if out and out[-1] in LENGTH_OPTIONS and len(token) > 1 and token[0] == "-" \
-                and (token[1].isdigit() or token[1] == "."):
-            out[-1] = f"{out[-1]}={token}"
-        else:
-            out.append(token)
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = OneLineParser(prog=PROG, description=(
         "Calibrate a camera from images of a planar dot grid on a turntable (Szeliski & Kang 1993, "
         "section 7) or held by hand: dot detection, grid labelling and tracking, homography "
         "initialisation, Levenberg-Marquardt with the grid known, 3-sigma rejection, eccentricity-"
-        "bias correction and a standard deviation for every estimate."),
+        "bias correction and a standard deviation for every estimate. Lengths take a unit (mm, cm, "
+        "m, in; e.g. --pitch 19mm); a bare number is mm."),
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("images_dir", metavar="IMAGES_DIR", nargs="?",
                     help="folder of images, in natural name order (not with --make-target)")
@@ -128,14 +106,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="dots or circles, e.g. 7x7; a chessboard's inner corners (4x6 for 5x7 "
                          "squares); a ChArUco board's squares")
     ap.add_argument("--pitch", type=_length, required=True, metavar="LENGTH",
-                    help="dot centre spacing or square side with unit, e.g. 19mm (asymmetric "
-                         "circles: the row spacing, half the spacing in a row, as OpenCV)")
+                    help="dot centre spacing or square side, e.g. 19mm (mm, cm, m, in; a bare number "
+                         "is mm; asymmetric circles: the row spacing, half the spacing in a row, as OpenCV)")
     ap.add_argument("--dot-diameter", type=_length, metavar="LENGTH",
-                    help="dot diameter with unit (default half the pitch); used by the bias correction")
+                    help="dot diameter, e.g. 9.5mm (default half the pitch); used by the bias correction")
     ap.add_argument("--dictionary", type=_dictionary, metavar="NAME",
                     help="ArUco dictionary of a ChArUco board, e.g. 5X5_100 (OpenCV's DICT_ names)")
     ap.add_argument("--marker-size", type=_length, metavar="LENGTH",
-                    help="ArUco marker side of a ChArUco board with unit (default 3/4 of the pitch)")
+                    help="ArUco marker side of a ChArUco board, e.g. 14mm (default 3/4 of the pitch)")
     ap.add_argument("--out", metavar="FILE", help="calib.json to write (needed with IMAGES_DIR)")
     ap.add_argument("--make-target", metavar="FILE",
                     help="write the target (--target, --grid, --pitch, ...) at true scale to FILE.svg "
@@ -174,10 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--report", metavar="DIR", help="also write an HTML report folder")
     ap.add_argument("--truth", metavar="FILE",
                     help="a simulator truth.json to compare with in the report")
-    noise = ap.add_mutually_exclusive_group()
-    noise.add_argument("--quiet", action="store_true", help="no summary line")
-    noise.add_argument("--verbose", action="store_true",
-                       help="progress bar over the images and one line per frame and solve")
+    add_common_options(ap, "frame and solve")
     return ap
 
 
@@ -256,9 +231,10 @@ def run(args) -> int:
             raise ValueError(f"--truth {args.truth} is not a readable JSON file ({e})") from None
     images = read_images(paths)
     progress = None
-    if args.verbose:
+    if not args.quiet:  # a bar on a terminal only (tqdm's disable=None), never into a log
         from tqdm import tqdm
-        progress = lambda items: tqdm(items, desc="grid", unit="image", file=sys.stderr)
+        progress = lambda items: tqdm(items, desc="grid", unit="image", file=sys.stderr, disable=None,
+                                      leave=False)
     obs = observe_images(images, target, radius_range_px=tuple(args.dot_radius_px),
                          image_paths=[str(p) for p in paths], progress=progress,
                          motion=args.motion)
@@ -301,7 +277,7 @@ def run(args) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return guarded_main(PROG, build_parser, run, attach_negative_lengths(argv))
+    return guarded_main(PROG, build_parser, run, attach_negative_values(argv, LENGTH_OPTIONS))
 
 
 if __name__ == "__main__":

@@ -30,21 +30,18 @@ Every target has ``kind``, ``rows``, ``cols`` (of its points), ``n_dots`` (its n
 eccentricity bias) and ``points_in_obj()``.
 
 Command-line strings are parsed by :func:`parse_grid` (``"7x7"`` = ROWS x COLS) and
-:func:`parse_length_mm` (``"19mm"``, ``"1.9cm"``, ``"0.75in"``).
+:func:`parse_length_mm` (``"19mm"``, ``"1.9cm"``, ``"0.75in"``, a bare ``"19"`` = mm), the parsers
+every command shares (:mod:`reconstruct.output.command`).
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
-
-_GRID_RE = re.compile(r"^\s*(\d+)\s*[xX×]\s*(\d+)\s*$")
-_LENGTH_RE = re.compile(r"^\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*([A-Za-z]+)\s*$")
+from reconstruct.output.command import MM_PER_UNIT, parse_grid, parse_length_mm  # noqa: F401 (the parsers of this module's API)
 
 
 def _check_fields(target, counts, lengths, min_count=2) -> None:
@@ -286,46 +283,6 @@ def make_target(kind: str, grid: tuple, pitch_mm: float, *, dot_diameter_mm=None
         return CharucoBoard(rows, cols, pitch_mm, marker_mm if marker_mm is not None else 0.75 * pitch_mm,
                             dictionary)
     raise ValueError(f"unknown target {kind!r}; expected one of {', '.join(TARGET_KINDS)}")
-
-
-def parse_grid(text: str) -> tuple[int, int]:
-    """Parse ``"ROWSxCOLS"`` (e.g. ``"7x7"``, ``"8x10"``) into ``(rows, cols)``.
-
-    Raises
-    ------
-    ValueError
-        If the text is not two integers separated by ``x``, or either count is below 2.
-    """
-    match = _GRID_RE.match(str(text))
-    if not match:
-        raise ValueError(f"grid must look like ROWSxCOLS, e.g. '7x7', got {text!r}")
-    rows, cols = int(match.group(1)), int(match.group(2))
-    if rows < 2 or cols < 2:
-        raise ValueError(f"grid needs at least 2 rows and 2 columns, got {text!r}")
-    return rows, cols
-
-
-def parse_length_mm(text: str) -> float:
-    """Parse a positive length with a unit (``mm``, ``cm``, ``m``, ``in``) into millimetres.
-
-    ``"19mm"`` -> 19.0, ``"0.75in"`` -> 19.05, ``"1.9 cm"`` -> 19.0.
-
-    Raises
-    ------
-    ValueError
-        If the number or the unit is missing or unknown, or the length is not > 0.
-    """
-    match = _LENGTH_RE.match(str(text))
-    if not match:
-        raise ValueError(f"length must be a number followed by a unit "
-                         f"({', '.join(MM_PER_UNIT)}), e.g. '19mm', got {text!r}")
-    value, unit = float(match.group(1)), match.group(2).lower()
-    if unit not in MM_PER_UNIT:
-        raise ValueError(f"unknown length unit {match.group(2)!r} in {text!r}; "
-                         f"expected one of {', '.join(MM_PER_UNIT)}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"length must be > 0, got {text!r}")
-    return value * MM_PER_UNIT[unit]
 
 
 def dot_grid_from_strings(grid: str, pitch: str, dot_diameter: str) -> DotGrid:

@@ -98,7 +98,7 @@ def _broken(tmp_path, sequence, kind):
     ("sizes differ", [], "one size"),
     ("no grid", [], "grid was found in 0 of 3"),
     (None, ["--grid", "7by7"], "ROWSxCOLS"),
-    (None, ["--pitch", "19"], "unit"),
+    (None, ["--pitch", "19furlong"], "unit"),
     (None, ["--min-frames", "5"], "grid was found in 4 of 4"),
     (None, ["--motion", "turntable", "--estimate-pp"], "not observable"),
 ])

@@ -35,12 +35,12 @@ def test_parse_grid_rejects(text):
 
 
 @pytest.mark.parametrize("text, mm", [("19mm", 19.0), ("0.75in", 19.05), ("1.9 cm", 19.0),
-                                      (".5m", 500.0), ("2.5e1MM", 25.0)])
+                                      (".5m", 500.0), ("2.5e1MM", 25.0), ("19", 19.0)])
 def test_parse_length(text, mm):
     assert parse_length_mm(text) == pytest.approx(mm, rel=1e-12)  # exact up to float rounding
 
 
-@pytest.mark.parametrize("text", ["-1mm", "0mm", "19", "mm", "19 furlongs", "19px", "1,5mm", ""])
+@pytest.mark.parametrize("text", ["-1mm", "0mm", "-19", "mm", "19 furlongs", "19px", "1,5mm", ""])
 def test_parse_length_rejects(text):
     with pytest.raises(ValueError, match="length"):
         parse_length_mm(text)

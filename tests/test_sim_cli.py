@@ -70,7 +70,7 @@ def test_refuses_non_empty_directory_unless_forced(tmp_path, capsys):
     (["object", "--distance", "30"], "camera inside the object"),
     (["grid", "--tilt", "80"], "target out of view"),
     (["grid", "--f", "20000"], "target out of view"),
-    (["object", "--rows", "3"], "does not apply"),
+    (["object", "--grid", "3x3"], "does not apply"),
     (["grid", "--frames", "two"], "invalid int"),
     (["grid", "--preset", "szeliski93-sphere"], "is a object scene"),
     (["grid", "--dot-diameter", "30"], "dot_diameter"),

@@ -142,7 +142,8 @@ def _progress(iterable, total, enabled, desc):
     if not enabled:
         return iterable
     from tqdm import tqdm
-    return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+    # disable=None: a bar on a terminal only, never into a log
+    return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False, disable=None)
 
 
 def _finish_truth(truth, rig, events, images_rendered, track_opts, outlier_rows):

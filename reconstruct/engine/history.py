@@ -29,7 +29,8 @@ class Recorder:
         self.used = None
         self.offset = 0          # iterations done in earlier rounds
         self.stats: dict[str, int] = {}   # solver counters (ceres: cache hits, misses, passes, calls)
-        self.bar = tqdm(total=total, disable=not progress, desc="LM", unit="it")
+        self.bar = tqdm(total=total, disable=None if progress else True, desc="LM", unit="it",
+                        leave=False)  # None: a bar on a terminal only, never into a log
 
     def start_round(self, round_index: int, used: np.ndarray) -> None:
         if self.history:

@@ -130,7 +130,8 @@ def _check_images(images) -> list[np.ndarray]:
 
 
 def _progress(n_frames: int, progress: bool, desc: str):
-    return tqdm(total=n_frames, disable=not progress, desc=desc, unit="frame")
+    # disable=None: a bar on a terminal only, never into a log
+    return tqdm(total=n_frames, disable=None if progress else True, desc=desc, unit="frame")
 
 
 def _as_uint8(image: np.ndarray) -> np.ndarray:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import re
 import sys
 import tempfile
 from dataclasses import dataclass, field
@@ -29,7 +28,8 @@ from reconstruct.features.background import drop_tracks, still_track_ids
 from reconstruct.features.tracks import Tracks, read_segments, read_tracks, write_tracks
 from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.status import INCOMPLETE
-from reconstruct.output.command import EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, guarded_main, refuse_inside
+from reconstruct.output.command import (EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, add_common_options,
+                                 arg_type, guarded_main, parse_image_size, refuse_inside)
 from reconstruct.output.export import write_all
 from reconstruct.output.ply_lines import ply_line_set
 from reconstruct.scan.initialise import METHODS, initial_params, problem_inputs
@@ -102,11 +102,7 @@ exit status: 0 ok, 2 bad input, 3 reconstruction not usable, 1 an output could n
 """
 
 
-def _image_size(text):
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
-        raise argparse.ArgumentTypeError(f"expected WxH in pixels, e.g. 640x480, got {text!r}")
-    return int(m.group(1)), int(m.group(2))
+_image_size = arg_type(parse_image_size)
 
 
 def _angle(text):
@@ -162,8 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--masks", metavar="DIR",
                     help="silhouettes, one image per input image in the same order (nonzero = "
                          "object); default: segmented from the plain background")
-    ap.add_argument("--quiet", action="store_true", help="no progress bars, no summary line")
-    ap.add_argument("--verbose", action="store_true", help="one line per solve stage")
+    add_common_options(ap, "solve stage")
     return ap
 
 

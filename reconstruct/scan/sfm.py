@@ -205,7 +205,7 @@ def reconstruct(tracks: Tracks, camera: Camera, options: SfmOptions | None = Non
             sizes.append(min(F, sizes[-1] + max(1, int(round(options.growth * sizes[-1])))))
     history, stages, reversals, offset = [], [], 0, 0
     bar = tqdm(total=len(sizes), desc="stages", unit="stage", leave=False,
-               disable=not (options.progress and len(sizes) > 1))
+               disable=None if options.progress and len(sizes) > 1 else True)  # None: terminal only
     snapshot, first = state.snapshot(), 0
     try:
         for k, n in enumerate(sizes):
