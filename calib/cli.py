@@ -17,6 +17,7 @@ from calib.io import commit, discard, list_images, read_images, stage_json, stag
 from calib.printable import write_target
 from calib.target import TARGET_KINDS, make_target, parse_dictionary
 from reconstruct.geometry.cameras import CAMERA_MODELS
+from reconstruct.output.batch import add_batch_options, run_or_batch
 from reconstruct.engine.loss import LOSSES
 from reconstruct.geometry.status import TOO_FEW_FRAMES
 from reconstruct.output.command import (EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, add_common_options,
@@ -96,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         "m, in; e.g. --pitch 19mm); a bare number is mm."),
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("images_dir", metavar="IMAGES_DIR", nargs="?",
-                    help="folder of images, in natural name order (not with --make-target)")
+                    help="folder of images, in natural name order (not with --make-target or --batch)")
     ap.add_argument("--target", choices=TARGET_KINDS, default="dots",
                     help="dots: the paper's dot grid (default, our detector); circles, "
                          "asymmetric-circles: OpenCV's findCirclesGrid; chessboard: "
@@ -114,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ArUco dictionary of a ChArUco board, e.g. 5X5_100 (OpenCV's DICT_ names)")
     ap.add_argument("--marker-size", type=_length, metavar="LENGTH",
                     help="ArUco marker side of a ChArUco board, e.g. 14mm (default 3/4 of the pitch)")
-    ap.add_argument("--out", metavar="FILE", help="calib.json to write (needed with IMAGES_DIR)")
+    ap.add_argument("--out", metavar="FILE", help="calib.json to write (needed with IMAGES_DIR; with --batch: the folder of the "
+                         "summary)")
     ap.add_argument("--make-target", metavar="FILE",
                     help="write the target (--target, --grid, --pitch, ...) at true scale to FILE.svg "
                          "(or .pdf, with reportlab), with a ruler and the sizes to check after "
@@ -152,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--report", metavar="DIR", help="also write an HTML report folder")
     ap.add_argument("--truth", metavar="FILE",
                     help="a simulator truth.json to compare with in the report")
+    add_batch_options(ap, "calibration")
     add_common_options(ap, "frame and solve")
     return ap
 
@@ -205,7 +208,8 @@ def run(args) -> int:
     if args.make_target is not None:
         return make_target_file(args)
     if args.images_dir is None or args.out is None:
-        raise ValueError("IMAGES_DIR and --out FILE are needed (or --make-target FILE to print a target)")
+        raise ValueError("IMAGES_DIR and --out FILE are needed (or --make-target FILE to print a target, "
+                         "or --batch MANIFEST)")
     if args.model and args.projection:
         raise ValueError("--model is OpenCV's pinhole projection: leave out --projection "
                          "(scaled and pinhole are the paper's P2 and P1)")
@@ -277,7 +281,8 @@ def run(args) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    return guarded_main(PROG, build_parser, run, attach_negative_values(argv, LENGTH_OPTIONS))
+    argv = attach_negative_values([str(a) for a in argv], LENGTH_OPTIONS)
+    return guarded_main(PROG, build_parser, run_or_batch(PROG, run, argv, "images_dir"), argv)
 
 
 if __name__ == "__main__":

@@ -149,6 +149,14 @@ def setup_out_not_empty(src, d):
     (d / "out" / "seq" / "keep.txt").write_text("someone's file\n")
 
 
+def setup_manifest(text, then=None):
+    """A ``--batch`` manifest ``d/m.csv`` holding ``text``, beside the scan input (or ``then``'s)."""
+    def setup(src, d):
+        (then or tracks_edit())(src, d)
+        (d / "m.csv").write_text(text)
+    return setup
+
+
 @pytest.fixture(scope="module")
 def object_scan(tmp_path_factory):
     """A small turntable scan input: tracks.csv of 8 frames of the paper's sphere (0.3 px noise,
@@ -294,6 +302,16 @@ CASES = [
     calib_case("calib-missing-grid", ("{in}", "--pitch", "19mm", *OUT), 2, "--grid"),
     calib_case("calib-truth-not-json", ("{in}", *GRID, *OUT, "--truth", "{d}/truth.json"), 2,
                "not a readable json", setup_truth_not_json),
+    # calibrate-camera --batch: refused before any cluster starts
+    calib_case("calib-batch-with-images", ("{in}", "--batch", "{d}", *GRID, "--out", "{out}/calibs"), 2,
+               "give no INPUT"),
+    calib_case("calib-batch-calibration-column", ("--batch", "{d}/m.csv", *GRID, "--out", "{out}/calibs"), 2,
+               "takes no calibration", setup_manifest("input,calibration,out\nin,calib.json,calibs/a\n",
+                                                      setup_images)),
+    calib_case("calib-batch-folder-without-sequences", ("--batch", "{in}", *GRID, "--out", "{out}/calibs"), 2,
+               "lists no runs"),
+    calib_case("calib-without-images", (*GRID, *OUT), 2, "IMAGES_DIR and --out FILE are needed"),
+    calib_case("calib-batch-without-out", ("--batch", "{in}", *GRID), 2, "--batch needs --out DIR"),
     # calibrate-camera: the outputs
     calib_case("calib-out-inside-input-folder", ("{in}", *GRID, "--out", "{in}/calib.json"), 2,
                "input folder"),
@@ -438,6 +456,24 @@ CASES = [
               calib_edit(lambda c: c.update(image_size=[320, 240]))),
     scan_case("scan-truth-not-json", ("{in}/tracks.csv", *SCAN_OUT, *CALIB, "--truth", "{d}/calib.json"),
               2, "points", tracks_edit()),
+    # turntable-scan --batch: refused before any cluster starts
+    scan_case("scan-batch-manifest-missing", ("--batch", "{d}/nowhere.csv", *SCAN_OUT), 2,
+              "neither a manifest csv nor a folder", tracks_edit()),
+    scan_case("scan-batch-manifest-header", ("--batch", "{d}/m.csv", *SCAN_OUT), 2,
+              "header input,calibration,out", setup_manifest("input,out\nin/tracks.csv,scans/a\n")),
+    scan_case("scan-batch-manifest-short-row", ("--batch", "{d}/m.csv", *SCAN_OUT), 2, "line 2: 2 fields",
+              setup_manifest("input,calibration,out\nin/tracks.csv,scans/a\n")),
+    scan_case("scan-batch-out-inside-input", ("--batch", "{d}/m.csv", *SCAN_OUT), 2, "into the input",
+              setup_manifest("input,calibration,out\nin/tracks.csv,calib.json,in/scan\n")),
+    scan_case("scan-batch-with-input", ("{in}/tracks.csv", "--batch", "{d}/m.csv", *SCAN_OUT), 2,
+              "give no INPUT", setup_manifest("input,calibration,out\nin/tracks.csv,calib.json,scans/a\n")),
+    scan_case("scan-batch-report-path", ("--batch", "{d}/m.csv", *SCAN_OUT, "--report", "{d}/r"), 2,
+              "inside each run's out folder",
+              setup_manifest("input,calibration,out\nin/tracks.csv,calib.json,scans/a\n")),
+    scan_case("scan-scheduler-without-batch", ("{in}/tracks.csv", *SCAN_OUT, *CALIB, "--scheduler",
+                                               "tcp://127.0.0.1:1"), 2, "go with --batch", tracks_edit()),
+    scan_case("scan-workers-zero", ("--batch", "{d}/m.csv", *SCAN_OUT, "--workers", "0"), 2, ">= 1",
+              setup_manifest("input,calibration,out\nin/tracks.csv,calib.json,scans/a\n")),
     # turntable-scan: outputs
     scan_case("scan-out-is-a-file", ("{in}/tracks.csv", "--out", "{in}/tracks.csv", *CALIB), 2,
               "not a folder", tracks_edit()),

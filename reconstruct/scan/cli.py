@@ -28,6 +28,7 @@ from reconstruct.features.background import drop_tracks, still_track_ids
 from reconstruct.features.tracks import Tracks, read_segments, read_tracks, write_tracks
 from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.status import INCOMPLETE
+from reconstruct.output.batch import add_batch_options, run_or_batch
 from reconstruct.output.command import (EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, add_common_options,
                                  arg_type, guarded_main, parse_image_size, refuse_inside)
 from reconstruct.output.export import write_all
@@ -158,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--masks", metavar="DIR",
                     help="silhouettes, one image per input image in the same order (nonzero = "
                          "object); default: segmented from the plain background")
+    add_batch_options(ap, "scan")
     add_common_options(ap, "solve stage")
     return ap
 
@@ -499,7 +501,8 @@ def tracks_csv_text(tracks: Tracks) -> str:
 
 
 def main(argv=None) -> int:
-    return guarded_main(PROG, build_parser, run, argv)
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    return guarded_main(PROG, build_parser, run_or_batch(PROG, run, argv, "input"), argv)
 
 
 if __name__ == "__main__":
