@@ -128,14 +128,16 @@ def test_calibration_report_files_and_links(calibration_report):
     report = load_strict_json(out / "report.json")
     srcs = img_sources(html_path.read_text())
     assert srcs == [f["file"] for f in report["figures"]]
-    assert [f["id"] for f in report["figures"]] == [
-        "calib_convergence", "calib_frame_rms", "calib_residual_vectors", "calib_residual_histogram",
-        "calib_angles", "calib_overlay"]
+    assert [f["id"] for f in report["figures"]] == [  # what a user reads first, the solver's internals last
+        "calib_coverage", "calib_angles", "calib_frame_rms", "calib_residual_vectors",
+        "calib_residual_histogram", "calib_overlay", "calib_convergence", "calib_solver"]
     for src in srcs:
         assert "/" not in src and (out / src).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in out.iterdir()) == sorted(srcs + ["report.html", "report.json"])
     assert not [p for p in base.iterdir() if p.name.startswith(".")]  # no temporary folders left
-    assert report["notes"] == []  # rms_px agrees with the observations, frame image given
+    # rms_px agrees with the observations, frame image given; the 7x7 grid ~140 px across a 640x480
+    # image covers little of it (tests/test_report_calibration.py)
+    assert len(report["notes"]) == 1 and "covers little of the image" in report["notes"][0]
     assert "1200.0 ± 1.2" in html_path.read_text()
 
 

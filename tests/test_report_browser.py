@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from test_report import dot_image, fake_calibration, fake_scan, fake_segment_scan
+from test_report_calibration import with_images
 
 from reconstruct.output.report import write_calibration_report, write_scan_report
 
@@ -209,17 +210,20 @@ def test_reports_open_cleanly_in_headless_chromium():
     OUTPUT.mkdir(parents=True)
     calib, obs, truth = fake_calibration()
     image = dot_image(OUTPUT / "frame0.png", obs, 0)
+    (OUTPUT / "images").mkdir()
+    every_image = with_images(OUTPUT / "images", calib, obs)  # one overlay thumbnail per image
     scan, scan_obs, segments, centres, scan_truth = fake_scan()
     lines = fake_segment_scan()
     pages = {
-        "calibration": write_calibration_report(OUTPUT / "calibration", calib, obs, truth, image),
+        "calibration": write_calibration_report(OUTPUT / "calibration", every_image, obs, truth, image),
         "scan": write_scan_report(OUTPUT / "scan", scan, scan_obs, segments, centres, scan_truth),
         "segments": write_scan_report(OUTPUT / "segments", *lines[:2], *lines[3:],
                                       segment_observations=lines[2]),
     }
     for name, html_path in pages.items():
-        n_figures = sum(f["file"].endswith(".png") for f in
-                        json.loads((html_path.parent / "report.json").read_text())["figures"])
+        figures = json.loads((html_path.parent / "report.json").read_text())["figures"]
+        # an <img> per PNG figure and per gallery thumbnail (an .html figure is an iframe)
+        n_figures = sum(len(f["items"]) if "items" in f else f["file"].endswith(".png") for f in figures)
         seen = load_page(html_path.as_uri(), OUTPUT / f"{name}_screenshot.png")
         assert seen["images"] == n_figures, name
         assert seen["broken"] == [], name

@@ -5,7 +5,11 @@ A report description is a plain dict::
     {"generator": GENERATOR, "kind": "calibration" | "scan", "title": str,
      "status": str | None, "message": str | None, "usable": bool | None, "notes": [str],
      "table": [{"name", "unit", "value", "sigma", "truth"}],
-     "figures": [{"id", "file", "title", "caption", "data"}]}
+     "tables": [{"id", "title", "caption", "columns": [str], "rows": [[value, ...]]}],  (optional)
+     "figures": [{"id", "file", "title", "caption", "data"}
+                 or {"id", "title", "caption", "items": [{"file", "caption", "data"}]}]}
+
+A figure with ``items`` is a gallery of thumbnails, each linked to its own PNG.
 
 ``report.json`` is that dict (NaN written as null); ``report.html`` shows the same table and the PNG
 of every figure by a relative link, so the folder can be moved or served as it is.
@@ -36,6 +40,8 @@ th { background: #f0f0f0; } td.num { font-family: monospace; }
 .note { background: #fff6d8; padding: 0.4em 0.8em; margin: 0.3em 0; }
 figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #444; }
+.gallery { display: flex; flex-wrap: wrap; gap: 0.5em; }
+.gallery figure { margin: 0; width: 260px; } .gallery figcaption { font-size: 0.8em; }
 """
 
 #: statuses shown as a success when the result has no ``usable`` flag (the engine's ``USABLE`` and
@@ -74,7 +80,23 @@ def render_html(report: dict) -> str:
                          f'<td class="num">{esc(format_cell(r["value"], r.get("sigma")))}</td>'
                          f"{truth_cell}</tr>")
         parts.append("</table>")
+    for t in report.get("tables", []):
+        parts.append(f'<h2 id="{esc(t["id"])}">{esc(t["title"])}</h2>'
+                     f"<p>{esc(t.get('caption', ''))}</p><table><tr>"
+                     + "".join(f"<th>{esc(c)}</th>" for c in t["columns"]) + "</tr>")
+        for row in t["rows"]:
+            parts.append("<tr>" + "".join(f'<td class="num">{esc(format_cell(v))}</td>' if not isinstance(v, str)
+                                          else f"<td>{esc(v)}</td>" for v in row) + "</tr>")
+        parts.append("</table>")
     for fig in report.get("figures", []):
+        if "items" in fig:
+            parts.append(f'<h2 id="{esc(fig["id"])}">{esc(fig["title"])}</h2>'
+                         f"<p>{esc(fig['caption'])}</p><div class=\"gallery\">")
+            parts.extend(f'<figure><a href="{esc(item["file"])}"><img src="{esc(item["file"])}" '
+                         f'alt="{esc(item["caption"])}"></a><figcaption>{esc(item["caption"])}</figcaption>'
+                         "</figure>" for item in fig["items"])
+            parts.append("</div>")
+            continue
         shown = (f'<iframe src="{esc(fig["file"])}" title="{esc(fig["title"])}" '
                  'style="width:100%;height:660px;border:1px solid #eee"></iframe>'
                  if fig["file"].endswith(".html") else

@@ -208,8 +208,8 @@ def angles_figure(angles_deg: np.ndarray, truth_deg: np.ndarray | None,
         axes[1].axhline(0, color="k", lw=0.8)
         axes[1].set_xlabel("frame")
         axes[1].set_ylabel("error [deg]")
-        axes[1].set_title(f"recovered − truth, common offset {err['offset_deg']:.3g}° removed; "
-                          f"RMS {err['rms_deg']:.3g}°", fontsize=9)
+        axes[1].set_title(f"recovered − truth (common offset {err['offset_deg']:.3g}° removed)\n"
+                          f"RMS {err['rms_deg']:.3g}°", fontsize=9)  # two lines: one is cut off
         axes[1].grid(alpha=0.3)
         data.update(truth_deg=truth_deg, **err)
     if np.any(~ok):
@@ -242,7 +242,9 @@ def frame_overlay_figure(image: np.ndarray, obs: Observations, frame: int) -> tu
     ax.plot(obs_uv[sel & ~rej, 0], obs_uv[sel & ~rej, 1], "o", mfc="none", mec="lime", ms=7,
             label="detected")
     ax.plot(pred_uv[used, 0], pred_uv[used, 1], "+", color="red", ms=7, label="reprojected")
-    if np.any(rej):
+    if np.any(rej):  # where they were detected, joined to where the estimate puts them
+        ax.add_collection(LineCollection(np.stack([obs_uv[rej], pred_uv[rej]], axis=1),
+                                         colors="magenta", linewidths=1))
         ax.plot(obs_uv[rej, 0], obs_uv[rej, 1], "x", color="magenta", ms=7, label="rejected")
     _image_axes(ax, (W, H))
     if np.any(sel):  # zoom onto the detections, 10 % margin, within the image

@@ -8,10 +8,11 @@ from numbers import Real
 import numpy as np
 
 #: (key, unit) of the rows shown first, in this order, when the result has them.
+#: Calibration lengths are in the unit of the target's pitch, millimetres (calib.target).
 CALIBRATION_ROWS = (
-    ("projection", ""), ("model", ""), ("motion", ""), ("f_px", "px"), ("fx", "px"), ("fy", "px"), ("s", "px"), ("eta", "1/unit"),
-    ("cx", "px"), ("cy", "px"), ("dist", ""), ("image_size", "px"), ("tilt_deg", "deg"),
-    ("distance", "unit"), ("R_cam_table", ""), ("t", "unit"), ("c", "unit"), ("rms_px", "px"),
+    ("projection", ""), ("model", ""), ("motion", ""), ("f_px", "px"), ("fx", "px"), ("fy", "px"),
+    ("s", "px"), ("eta", "1/mm"), ("cx", "px"), ("cy", "px"), ("dist", ""), ("image_size", "px"), ("tilt_deg", "deg"),
+    ("distance", "mm"), ("R_cam_table", ""), ("t", "mm"), ("c", "mm"), ("rms_px", "px"),
     ("frames_used", ""), ("iterations", ""),
 )
 SCAN_ROWS = (
