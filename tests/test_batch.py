@@ -44,7 +44,7 @@ def test_scan_batch_on_a_local_cluster(tmp_path, capsys):
                                     "bad/tracks.csv,seq1/truth.json,scans/bad\n"
                                     "seq2/tracks.csv,,scans/two\n")
     code = scan_main(["--batch", tmp_path / "m.csv", "--out", tmp_path / "summary", "--workers", "2",
-                      "--image-size", "640x480", "--report", "report"])
+                      "--image-size", "640x480"])
     err = capsys.readouterr().err
     assert code == 3, err                       # one run failed, so the batch is not all done
     assert err.splitlines()[-1].startswith("turntable-scan: error: 1 of 3 runs failed (scans/bad)"), err
@@ -55,11 +55,10 @@ def test_scan_batch_on_a_local_cluster(tmp_path, capsys):
     for name in ("one", "two"):
         scan = json.loads((tmp_path / "scans" / name / "scan.json").read_text())
         assert scan["usable"] and rows[f"scans/{name}"]["n_points"] == str(scan["n_points"]) == "96"
-        assert (tmp_path / "scans" / name / "report" / "report.html").is_file()
     assert rows["scans/one"]["f_px"] == "900"    # the calibration's camera, kept
     assert rows["scans/two"]["f_px"] != "900"    # no calibration: estimated from the default guess
     page = (tmp_path / "summary" / "summary.html").read_text()
-    assert "2 of 3 done" in page and "bad input" in page and "report.html" in page
+    assert "2 of 3 done" in page and "bad input" in page and (tmp_path / "scans" / "one").as_uri() in page
 
 
 def test_calibration_batch_on_a_running_scheduler(tmp_path, capsys):

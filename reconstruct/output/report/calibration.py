@@ -222,14 +222,18 @@ def used_frames(obs, n_frames: int) -> np.ndarray:
 def thumbnails(tmp: Path, paths: list[Path], obs, image_size, rows: list[dict]) -> dict:
     """The gallery entry of every image's overlay thumbnail (``calib_thumb_<frame>.png``)."""
     items = []
+    view = figures.thumbnail_view(obs, image_size)
     for j, path in enumerate(paths):
         r = rows[j]
         rms = "" if not np.isfinite(r["rms_px"]) else f", RMS {r['rms_px']:.2g} px"
         caption = f"{j}: {path.name}, {r['status']}, {r['dots']} dots{rms}"
-        fig_and_data = figures.thumbnail_figure(load_rgb(path, image_size), obs, j, f"frame {j}: {r['status']}")
+        fig_and_data = figures.thumbnail_figure(load_rgb(path, image_size), obs, j, f"frame {j}: {r['status']}",
+                                                view)
         entry = plots.write_figure(tmp, fig_and_data, f"calib_thumb_{j:03d}", caption, caption)
         items.append({"file": entry["file"], "caption": caption, "data": entry["data"]})
     return {"id": "calib_thumbnails", "title": "Every image",
             "caption": "Detections in use (green circles) and their reprojections (red +); rejected "
-                       "detections (magenta x) joined to their reprojections. Click one to see it at its own size.",
+                       "detections (magenta x) joined to their reprojections; every thumbnail shows the "
+                       "same part of the image, the box around all detections. Click one to see it at "
+                       "its own size.",
             "items": items}

@@ -134,11 +134,27 @@ def coverage_figure(obs: Observations, image_size, cov: dict) -> tuple[Figure, d
     return fig, {k: cov[k] for k in ("covered_fraction", "reach_fraction", "span_px")}
 
 
-def thumbnail_figure(image: np.ndarray, obs: Observations, frame: int, title: str) -> tuple[Figure, dict]:
-    """A small overlay of one whole image: detections in use (green circles), their reprojections
-    (red +), rejected detections (magenta x) joined to their reprojections (magenta lines)."""
+def thumbnail_view(obs: Observations, image_size, margin: float = 0.15) -> tuple[float, float, float, float]:
+    """``(u0, u1, v0, v1)``: the box around every frame's detections with ``margin`` of its size on each
+    side, within the image; one view for all thumbnails, so the target's motion shows from one to
+    the next, and a small target is not lost in a whole frame."""
+    W, H = image_size
+    if len(obs.uv_observed) == 0:
+        return -0.5, W - 0.5, -0.5, H - 0.5
+    lo, hi = obs.uv_observed.min(0), obs.uv_observed.max(0)
+    pad = margin * (hi - lo) + 10.0
+    return (max(lo[0] - pad[0], -0.5), min(hi[0] + pad[0], W - 0.5),
+            max(lo[1] - pad[1], -0.5), min(hi[1] + pad[1], H - 0.5))
+
+
+def thumbnail_figure(image: np.ndarray, obs: Observations, frame: int, title: str,
+                     view=None) -> tuple[Figure, dict]:
+    """A small overlay of one image: detections in use (green circles), their reprojections (red +),
+    rejected detections (magenta x) joined to their reprojections (magenta lines); ``view``
+    ``(u0, u1, v0, v1)`` (default the whole image)."""
     H, W = image.shape[:2]
-    fig = new_figure(3.6, 3.6 * H / W + 0.35)
+    u0, u1, v0, v1 = view if view is not None else (-0.5, W - 0.5, -0.5, H - 0.5)
+    fig = new_figure(3.6, 3.6 * (v1 - v0) / (u1 - u0) + 0.35)
     ax = fig.subplots()
     ax.imshow(image, cmap="gray" if image.ndim == 2 else None, extent=image_extent((W, H)),
               interpolation="antialiased")
@@ -150,8 +166,8 @@ def thumbnail_figure(image: np.ndarray, obs: Observations, frame: int, title: st
     if np.any(rej):
         ax.add_collection(LineCollection(np.stack([o[rej], p[rej]], axis=1), colors="magenta", linewidths=0.8))
         ax.plot(o[rej, 0], o[rej, 1], "x", color="magenta", ms=5, mew=1.0)
-    ax.set_xlim(-0.5, W - 0.5)
-    ax.set_ylim(H - 0.5, -0.5)
+    ax.set_xlim(u0, u1)
+    ax.set_ylim(v1, v0)
     ax.set_axis_off()
     rms = rms_px(obs.residual_px[used])
     ax.set_title(title, fontsize=8)
