@@ -21,8 +21,8 @@ from reconstruct.output.batch import add_batch_options, run_or_batch
 from reconstruct.engine.loss import LOSSES
 from reconstruct.geometry.status import TOO_FEW_FRAMES
 from reconstruct.output.command import (EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, add_common_options,
-                                 arg_type, attach_negative_values, guarded_main, parse_grid, parse_length_mm,
-                                 refuse_inside)
+                                 arg_type, attach_negative_values, guarded_main, parse_count, parse_grid,
+                                 parse_length_mm, refuse_inside)
 
 PROG = "calibrate-camera"
 
@@ -74,14 +74,7 @@ def _names(text):
     return names
 
 
-def _count(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return v
+_count = arg_type(parse_count)
 
 
 #: options whose value carries a unit, so that a negative one ("-1mm") is no number to argparse

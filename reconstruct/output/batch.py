@@ -28,6 +28,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from reconstruct.output.command import arg_type, parse_count
 from reconstruct.output.export import write_all
 
 #: the module each command runs as (``python -m``), and the file its run writes into ``out``
@@ -291,16 +292,6 @@ def strip_options(argv: list, options: dict) -> list:
 
 # -- the --batch options of a command -------------------------------------------------------------------
 
-def _workers(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
-
-
 def add_batch_options(ap: argparse.ArgumentParser, runs: str) -> None:
     """``--batch MANIFEST``, ``--scheduler ADDRESS`` and ``--workers N`` of a command whose run is
     ``runs`` (e.g. "scan")."""
@@ -314,7 +305,7 @@ def add_batch_options(ap: argparse.ArgumentParser, runs: str) -> None:
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="with --batch: the address of a running dask scheduler (default: a LocalCluster "
                         "over this machine's cores)")
-    g.add_argument("--workers", type=_workers, metavar="N",
+    g.add_argument("--workers", type=arg_type(parse_count), metavar="N",
                    help="with --batch: worker processes of the LocalCluster (default: one per core)")
 
 

@@ -82,6 +82,17 @@ def parse_grid(text: str) -> tuple[int, int]:
     return rows, cols
 
 
+def parse_count(text: str) -> int:
+    """A whole number >= 1 (``"4"``); ``ValueError`` otherwise."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise ValueError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
 def arg_type(parse):
     """``parse`` as an argparse ``type=``: its ``ValueError`` becomes argparse's one-line usage
     error naming the option."""
