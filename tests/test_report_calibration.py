@@ -124,17 +124,21 @@ def test_rejected_points_are_drawn_where_they_were_detected(tmp_path):
     the image), joined to its reprojection."""
     calib, obs, truth = fake_calibration(seed=5)
     calib = with_images(tmp_path, calib, obs)
-    write_calibration_report(tmp_path / "rep", calib, obs, truth)
-    k = int(np.flatnonzero(obs["rejected"])[0])
-    j = int(obs["frame"][k])
-    u, v = obs["uv_observed"][k]
-    image = cv2.imread(str(tmp_path / f"img_{j:02d}.png"), cv2.IMREAD_GRAYSCALE)
-    assert image[int(round(v)), int(round(u))] < 100  # dot_image drew the detection there
-    thumb = cv2.imread(str(tmp_path / "rep" / f"calib_thumb_{j:03d}.png"))
-    magenta = (thumb[:, :, 1] < 80) & (thumb[:, :, 0] > 180) & (thumb[:, :, 2] > 180)  # BGR
-    assert magenta.sum() > 5
-    ys, xs = np.nonzero(magenta)
-    # the thumbnail maps the image onto its axes: the magenta pixels' centre lies towards the
-    # detection's side of the image (u, v as fractions of the image)
-    fx, fy = xs.mean() / thumb.shape[1], ys.mean() / thumb.shape[0]
-    assert abs(fx - u / W) < 0.15 and abs(fy - v / H) < 0.2
+    report = _report(write_calibration_report(tmp_path / "rep", calib, obs, truth))
+    gallery = {f["id"]: f for f in report["figures"]}["calib_thumbnails"]["items"]
+    for k in np.flatnonzero(obs["rejected"]):
+        j = int(obs["frame"][k])
+        u, v = obs["uv_observed"][k]
+        image = cv2.imread(str(tmp_path / f"img_{j:02d}.png"), cv2.IMREAD_GRAYSCALE)
+        assert image[int(round(v)), int(round(u))] < 100  # dot_image drew the detection there
+        thumb = cv2.imread(str(tmp_path / "rep" / f"calib_thumb_{j:03d}.png"))
+        magenta = (thumb[:, :, 1] < 80) & (thumb[:, :, 0] > 180) & (thumb[:, :, 2] > 180)  # BGR
+        assert magenta.sum() > 5
+        ys, xs = np.nonzero(magenta)
+        # the thumbnail maps its view (the box around all detections) onto the figure: the magenta
+        # pixels' centre lies at the detection's place in that view, give or take the title and the
+        # figure's margins (a few per cent) and the 6 px to the reprojection the line joins
+        u0, u1, v0, v1 = gallery[j]["data"]["view_px"]
+        assert u0 < u < u1 and v0 < v < v1
+        fx, fy = xs.mean() / thumb.shape[1], ys.mean() / thumb.shape[0]
+        assert abs(fx - (u - u0) / (u1 - u0)) < 0.08 and abs(fy - (v - v0) / (v1 - v0)) < 0.12

@@ -172,7 +172,7 @@ def thumbnail_figure(image: np.ndarray, obs: Observations, frame: int, title: st
     rms = rms_px(obs.residual_px[used])
     ax.set_title(title, fontsize=8)
     return fig, {"frame": frame, "n_detections": int(np.sum(sel)), "n_rejected": int(np.sum(rej)),
-                 "rms_px": rms}
+                 "rms_px": rms, "view_px": [float(u0), float(u1), float(v0), float(v1)]}
 
 
 def views_figure(rvecs, tvecs, frames) -> tuple[Figure, dict]:
