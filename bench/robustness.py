@@ -67,6 +67,7 @@ from reconstruct.geometry.uncertainty import rms_bound_after_similarity  # noqa:
 from reconstruct.scan.depth import ambiguous  # noqa: E402
 from reconstruct.scan.options import SfmOptions  # noqa: E402
 from reconstruct.scan.sfm import reconstruct  # noqa: E402
+from reconstruct.scan.verdict import assess_points  # noqa: E402
 from turntable_sim.presets import simulate  # noqa: E402
 
 WORKFLOWS = ("calibration", "turntable", "free")
@@ -172,7 +173,9 @@ def run_scan(scene: dict, seed: int, mode: str, outliers: float = 0.0, reject: b
     options = scan_options(scene, mode, reject, loss)
     res = reconstruct(tracks, camera, options, truth_points=np.asarray(T["points"], float))
     reflections = [s["reflection"] for s in res.stages if s.get("reflection")]
-    out = {"status": res.status, "message": res.message[:200], "usable": res.usable,
+    verdict = assess_points(res)          # the command's verdict (reconstruct.scan.verdict), as it exits
+    out = {"status": verdict.status, "message": "; ".join(verdict.reasons + [res.message])[:200],
+           "usable": verdict.usable, "solve_status": res.status,
            "depth_reversals": int(res.depth_reversals), "angle_start": res.angle_start,
            "observations": len(tracks),
            "outlier_rows": int(sim.outlier.sum()), "reflections": reflections}

@@ -70,7 +70,9 @@ def test_the_scan_drops_the_background_and_fails_without_the_filter(seq, tmp_pat
     # points' size 1.7e6 for a sphere of 100)
     kept = tmp_path / "kept"
     assert scan_main([str(seq / "tracks.csv"), "--out", str(kept), *common, "--keep-background"]) == 3
-    assert not kept.exists()
+    # a refused scan keeps scan.json (usable false, the reasons) and exports nothing (issue 14)
+    assert json.loads((kept / "scan.json").read_text())["usable"] is False
+    assert not (kept / "points.ply").exists()
 
 
 def test_the_dinosaur_loses_at_most_two_tracks():

@@ -563,6 +563,10 @@ def test_bad_input_is_refused_cleanly(case, outcomes):
     assert case.says.lower() in err.lower(), f"stderr does not name the problem ({case.says!r}): {err!r}"
     assert proc.stdout == "", proc.stdout
     before, after = outcome.before, outcome.after
+    if case.code == 3:      # not usable: scan.json is still written, with usable false (issue 14)
+        written = {k: v for k, v in after.items() if k.startswith("out/scan/") and k not in before}
+        assert set(written) <= {"out/scan/scan.json"}, sorted(written)
+        after = {k: v for k, v in after.items() if k not in written}
     changed = sorted(set(after) ^ set(before)) or [k for k in after if after[k] != before[k]]
     assert after == before, f"files added, removed or changed: {changed}"
 

@@ -384,4 +384,4 @@ def test_bad_input_raises():
         initial_params("plane", tracks, None, model)
     with pytest.raises(ValueError, match="probe_iterations"):
         initial_params("tomasi-kanade", tracks, camera, model, probe_iterations=0)
-    assert set(METHODS) == {"plane", "tomasi-kanade", "quan-kanade", "oliensis"}
+    assert set(METHODS) == {"plane", "tomasi-kanade", "quan-kanade", "oliensis", "two-view"}

@@ -137,7 +137,9 @@ def test_ten_percent_track_outliers_are_rejected():
     clean = robustness.run_scan(scene, 0, "turntable")
     dirty = robustness.run_scan(scene, 0, "turntable", outliers=0.10)
     plain = robustness.run_scan(scene, 0, "turntable", outliers=0.10, reject=False)
-    assert clean["usable"] and dirty["usable"] and plain["usable"]
+    assert clean["usable"] and dirty["usable"]
+    # without the rejection the 10-50 px outliers stay in the fit: the verdict's fit check refuses it
+    assert not plain["usable"] and plain["status"] == "poor_fit"
     assert dirty["rejected"] >= 0.8 * dirty["outlier_rows"]  # most of the 10-50 px outliers go
     # one seeded draw: the error after rejection stays within 1.5x the clean one (the sweep's RMS over
     # seeds is the 1.2x measure, docs/reliability.md), and well below the unrejected error

@@ -31,6 +31,8 @@ from reconstruct.geometry.status import INCOMPLETE
 from reconstruct.output.batch import add_batch_options, run_or_batch
 from reconstruct.output.command import (EXIT_BAD_INPUT, EXIT_NOT_USABLE, EXIT_OK, OneLineParser, add_common_options,
                                  arg_type, guarded_main, parse_image_size, refuse_inside)
+from reconstruct.scan.guess import solve_guessed
+from reconstruct.scan.verdict import apply_to_scan, assess_points, assess_segments
 from reconstruct.output.export import write_all
 from reconstruct.output.ply_lines import ply_line_set
 from reconstruct.scan.initialise import METHODS, initial_params, problem_inputs
@@ -54,7 +56,10 @@ input:
 
 start (--init):
   plane          the flat start of section 8 with the incremental scheme and the depth probe
-                 (default)
+                 (default for turntable motion and for segments alone)
+  two-view       essential matrix of frame 0 and its best partner, then each further frame by
+                 PnP, incremental; segments triangulated once the views are posed (default for
+                 --mode free with point tracks; needs --calibration)
   tomasi-kanade  weak-perspective factorisation of the tracks; oliensis: small-motion perspective
                  factorisation (tracks or segments); quan-kanade: affine line factorisation
                  (--segments only). oliensis needs every feature in every frame; tomasi-kanade
@@ -80,7 +85,9 @@ camera:
   no --calibration           the camera is estimated (pose and focal length; principal point at
                              the image centre) from a default guess: {GUESS_TILT_DEG:g} deg tilt (45 deg
                              above the table), {GUESS_FOV_DEG:g} deg field of view across the larger image
-                             side (--guess-tilt, --guess-fov). Turntable mode only.
+                             side (--guess-tilt, --guess-fov). Turntable mode only. When that
+                             scan is not usable, the guess is rolled so the table turns along the
+                             tracks' main motion (an axis sideways in the image), both ways.
 
 outputs in --out DIR:
   scan.json        angles_deg per frame id (null without observations), camera (f_px, K,
@@ -126,8 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("input", metavar="INPUT", nargs="?",
                     help="folder of images, or a tracks.csv (optional with --segments)")
     ap.add_argument("--segments", metavar="FILE", help="segments.csv of line segments (see below)")
-    ap.add_argument("--init", choices=METHODS, default="plane",
-                    help="start of the solve (default plane; see below)")
+    ap.add_argument("--init", choices=METHODS, default=None,
+                    help="start of the solve (default two-view for --mode free with point tracks, "
+                         "else plane; see below)")
     ap.add_argument("--out", required=True, metavar="DIR", help="output folder (created if absent)")
     ap.add_argument("--calibration", metavar="FILE",
                     help="calib.json of calibrate-camera, or an OpenCV FileStorage .yaml/.yml/.xml "
@@ -320,7 +328,7 @@ def check_segment_options(args) -> None:
     if args.init == "tomasi-kanade":
         raise ValueError("--init tomasi-kanade factorises point tracks, not segments: use "
                          "quan-kanade, oliensis or plane with --segments")
-    if args.init != "plane" and args.input is not None:
+    if args.init not in ("plane", "two-view") and args.input is not None:
         raise ValueError(f"--init {args.init} with --segments takes the segments alone (no INPUT "
                          "tracks)")
 
@@ -374,10 +382,11 @@ def read_segment_job(args) -> Job:
     inputs = segment_problem_inputs(segments, tracks, sigma_px=args.sigma)
     options = LineSfmOptions(args.mode, reject_sigma=None if args.no_reject else 3.0,
                              depth_check=args.init == "plane")
-    return Job(camera, segments,
+    return Job(camera, (tracks, segments) if args.init == "two-view" else segments,
                lambda: build_model(inputs, "turntable" if args.mode == "turntable" else "rigid",
                                    options.projection),
-               lambda start: (reconstruct_segments(inputs, camera, options, truth=truth, start=start), None),
+               lambda start: (reconstruct_segments(inputs, camera, dataclasses.replace(
+                   options, depth_check=start is None), truth=truth, start=start), None),
                report_truth)
 
 
@@ -409,16 +418,18 @@ def read_point_job(args) -> Job:
                          reject_sigma=None if args.no_reject else 3.0, loss=args.loss,
                          progress=not args.quiet,
                          refine_intrinsics=camera.source != "opencv-yaml")
+    if args.init_defaulted and camera.intrinsics is not None:
+        args.init = "plane"             # the two-view start takes square pixels only
     if args.init != "plane" and camera.intrinsics is not None:
         raise ValueError(f"--init {args.init} starts a square-pixel camera; the calibration is "
                          f"{camera.camera_model}: use --init plane")
     # free motion with the camera refined is solved under P1 in reconstruct.scan.sfm
     projection = "p1" if args.mode == "free" and refine else options.projection
 
-    def solve(start):
+    def solve(start, cam=camera):
         if start is None:          # the plain start closes the loop (reconstruct.scan.loop)
-            return reconstruct_closed(tracks, camera, options, truth_points=true_xyz, images=images)
-        return reconstruct(tracks, camera, options, truth_points=true_xyz, start=start), None
+            return reconstruct_closed(tracks, cam, options, truth_points=true_xyz, images=images)
+        return reconstruct(tracks, cam, options, truth_points=true_xyz, start=start), None
 
     return Job(camera, tracks,
                lambda: build_model(problem_inputs(tracks), "turntable" if args.mode == "turntable"
@@ -461,33 +472,65 @@ def run(args) -> int:
     check_output_paths(args)
     if not (args.sigma > 0 and np.isfinite(args.sigma)):
         raise ValueError(f"--sigma must be a number > 0, got {args.sigma}")
+    args.init_defaulted = args.init is None
+    if args.init_defaulted:   # hand-held views need a start from two-view geometry, a turntable the flat one
+        args.init = "two-view" if (args.mode == "free" and args.input is not None
+                                   and args.calibration is not None) else "plane"
     job = read_segment_job(args) if args.segments is not None else read_point_job(args)
     start = None
     if args.init != "plane":
         init = initial_params(args.init, job.features, job.camera, job.start_model())
-        if not init:
+        if not init and not args.init_defaulted:
             return not_usable_start(init)
-        start = init.params
-    result, loop = job.solve(start)
+        start = init.params      # None: a defaulted two-view start that failed; the plain start
+    rolls = None
+    if job.camera.source == "guess":  # the guess whatever the image's roll (reconstruct.scan.guess)
+        (result, loop), verdict, rolls = solve_guessed(job.features, job.camera,
+                                                       lambda cam: job.solve(start, cam))
+    else:
+        result, loop = job.solve(start)
+        lines = isinstance(result, LineResult)
+        flat_free = lines and args.mode == "free" and start is None and args.input is None
+        verdict = assess_segments(result, args.sigma, flat_free) if lines else assess_points(result)
     if args.verbose:
         for k, s in enumerate(result.stages):
             print(f"{PROG}: stage {k}: {s['n_frames']} frames, {s['n_points']} points, "
                   f"{s['iterations']} iterations, cost {s['cost']:.6g}, {s['status']}"
                   + (", depth reversed" if s["depth_reversed"] else ""), file=sys.stderr)
-    if not result:
-        print(f"{PROG}: error: reconstruction not usable ({result.status}): {result.message}",
-              file=sys.stderr)
-        return EXIT_NOT_USABLE
-    files, scan, observations, report_extras = outputs(result, job, out_dir, loop)
+    # a refused scan still writes scan.json (usable: false, the reasons, the solution), the tracker's
+    # tracks and the report: the solution is kept for inspection; the exports only when usable
+    lines = isinstance(result, LineResult)
+    if verdict.usable:
+        files, scan, observations, report_extras = outputs(result, job, out_dir, loop)
+    else:
+        files, scan = dict(job.extra_files), result.to_json()
+        observations, report_extras = None, {}
+        if result.model is not None:       # a solution to inspect
+            observations = result.point_observations() if lines else result.observations()
+            report_extras = (dict(segments=result.segments_xyz(),
+                                  segment_observations=result.segment_observations()) if lines else {})
+        if not lines:
+            scan["loop"] = None if loop is None else loop.summary()
+    scan = apply_to_scan(scan, verdict, result.inputs.frame_ids if lines else result.frame_ids)
+    if rolls is not None:
+        scan["guess_rolls"] = rolls
+    files["scan.json"] = json.dumps(scan, indent=1, allow_nan=False) + "\n"
+    if lines and verdict.usable and verdict.unsupported_segments:
+        reported = np.array([[x["xyz1"], x["xyz2"]] for x in scan["segments"]]).reshape(-1, 2, 3)
+        files["points.ply"] = ply_line_set(result.points_xyz(), reported)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_all(out_dir, files)
-    if args.report:
+    if args.report and result.model is not None:
         from reconstruct.output.report import write_scan_report
         write_scan_report(args.report, {k: v for k, v in scan.items() if v is not None}, observations,
                           camera_centres_in_obj=result.camera_centres_in_obj(), truth=job.report_truth,
                           **report_extras)
+    if not verdict.usable:
+        print(f"{PROG}: error: reconstruction not usable ({verdict.status}): {verdict.reasons[0]}",
+              file=sys.stderr)
+        return EXIT_NOT_USABLE
     if not args.quiet:
-        print(segment_summary(scan) if isinstance(result, LineResult) else summary(scan), file=sys.stderr)
+        print(segment_summary(scan) if lines else summary(scan), file=sys.stderr)
     return EXIT_OK
 
 

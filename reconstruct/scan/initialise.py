@@ -12,7 +12,10 @@
 * ``"quan-kanade"``: line factorisation with affine cameras, upgraded to Euclidean with square
   pixels, endpoints by section XII-B (``Segments``);
 * ``"oliensis"``: Oliensis-Werman perspective factorisation of points (``Tracks``) or lines
-  (``Segments``) in calibrated coordinates (``K^-1`` applied).
+  (``Segments``) in calibrated coordinates (``K^-1`` applied);
+* ``"two-view"``: the essential matrix of frame 0 and its best partner, then every further frame
+  by PnP, incremental (:mod:`reconstruct.scan.two_view`), from points (``Tracks``, or a ``(Tracks,
+  Segments)`` pair whose segments are triangulated once the views are posed).
 
 Every factorisation gives a structure ``x`` in camera 0's frame and the poses of the other cameras
 relative to camera 0, ``x_f = R_f x_0 + b_f``. Camera 0 is then put where the known camera puts
@@ -50,13 +53,14 @@ from reconstruct.geometry.model import TurntableModel
 from reconstruct.geometry.problem import Params
 from reconstruct.geometry.rig import Camera
 from reconstruct.geometry.rotations import quat_from_matrix
+from reconstruct.scan import two_view
 from reconstruct.geometry.status import DEGENERATE, INCOMPLETE, OK, Outcome
 from reconstruct.scan.factorization import oliensis_werman, quan_kanade, tomasi_kanade
 from reconstruct.scan.gauge import gauge_masks
 from reconstruct.scan.inputs import ProblemInputs, segment_problem_inputs
 from reconstruct.scan.starts import camera_globals, flat_start
 
-METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis")
+METHODS = ("plane", "tomasi-kanade", "quan-kanade", "oliensis", "two-view")
 # the factorisations that take features missing from some frames, with the features each frame
 # must see and the frames each feature must be seen in (Tomasi-Kanade: the 8 unknowns of an affine
 # camera, 3 of a point; Quan-Kanade: the paper's 7 lines, and 3 views for a line to constrain the
@@ -109,6 +113,8 @@ def problem_inputs(features) -> ProblemInputs:
     is: :func:`reconstruct.scan.inputs.segment_problem_inputs`, whose numbering of tracks equals
     :func:`reconstruct.scan.stages.compact`'s (track ids and frame ids in increasing order, tracks with two
     or more observations)."""
+    if isinstance(features, tuple) and len(features) == 2:
+        return segment_problem_inputs(segments=features[1], tracks=features[0])
     if isinstance(features, Tracks):
         return segment_problem_inputs(tracks=features)
     if isinstance(features, Segments):
@@ -391,7 +397,12 @@ def factorise(method: str, uv: np.ndarray, n_track_points: int, K: np.ndarray):
     if method == "quan-kanade":
         if not has_segments:
             raise ValueError("quan-kanade factorises line segments: give Segments, not Tracks")
-        rec = quan_kanade.euclidean_upgrade(quan_kanade.quan_kanade(segs))
+        # three views: the paper's linear 7-line x 3-view algorithm (section VIII, the better of
+        # its two solutions); the factorisation of section X needs four (with three it is not
+        # exact even without noise: 0.2-0.8 px of residual on tests/test_factor_quan_kanade's scene)
+        three = F == 3 and not np.isnan(segs).any()
+        affine = quan_kanade.quan_kanade_three_views(segs)[0] if three else quan_kanade.quan_kanade(segs)
+        rec = quan_kanade.euclidean_upgrade(affine)
         # each segment's endpoints from the first frame that sees it
         first = np.argmax(~np.isnan(segs[..., 0, 0]), axis=0)
         ends = np.stack([quan_kanade.segment_endpoints_3d(rec, segs, view=f)
@@ -458,6 +469,8 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
         start = flat_start(inputs, model, camera)
         return Initialisation(OK, "flat start (section 8)", method, start,
                               start_rms_px=rms_px(model, start))
+    if method == "two-view":
+        return two_view_start(model, camera, inputs)
     uv, missing = observation_grid(model)
     if missing.any() and method not in PARTIAL:
         return Initialisation(INCOMPLETE, _missing_message(inputs, missing, method), method)
@@ -487,3 +500,32 @@ def initial_params(method: str, tracks, camera: Camera, model: TurntableModel,
     mirror = " (mirror image)" if candidates[best].mirrored else ""
     return Initialisation(OK, f"{method}: {message}{mirror}", method, starts[best], status, info,
                           spent, rms_px(model, starts[best]))
+
+
+def two_view_start(model: TurntableModel, camera: Camera, inputs: ProblemInputs,
+                   threshold_px: float = 2.0) -> Initialisation:
+    """The ``"two-view"`` start (:mod:`reconstruct.scan.two_view`): poses from the point tracks, then
+    every point and segment triangulated from them. ``threshold_px``: the RANSAC tolerance (a few
+    times a tracker's noise, below a wrong match's error)."""
+    n_t = inputs.n_track_points
+    if n_t == 0:
+        return Initialisation(INCOMPLETE, "two-view needs point tracks (segments alone give no "
+                              "essential matrix): give INPUT tracks, or --init quan-kanade", "two-view")
+    uv, _ = observation_grid(model)
+    K = model.K(camera_globals(model, camera))
+    xy = (uv[:, :n_t] - K[:2, 2]) / K[0, 0]
+    status, message, R, b, X, _ = two_view.incremental_poses(xy, threshold_px / K[0, 0])
+    if status != OK:
+        return Initialisation(status, f"two-view: {message}", "two-view", factor_status=status)
+    x = [two_view.fill_unknown(xy, R, b, X)]
+    if uv.shape[1] > n_t:
+        # triangulate_segments balances by |t_0|: shift the frame off camera 0's centre and back
+        d = np.array([0.0, 0.0, 1.0])
+        segs = uv[:, n_t:].reshape(uv.shape[0], -1, 2, 2)
+        ends = triangulate_segments(segs, R, b - R @ d, K).reshape(-1, 3) - d
+        bad = ~np.all(np.isfinite(ends), axis=1)
+        ends[bad] = np.median(x[0], axis=0)
+        x.append(ends)
+    start = relative_to_params(Relative(np.concatenate(x), R, b), model, camera, uv, n_t)
+    return Initialisation(OK, f"two-view: {message}", "two-view", start, status,
+                          start_rms_px=rms_px(model, start))

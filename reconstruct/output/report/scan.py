@@ -165,7 +165,9 @@ def report_head(scan: dict, inp: ScanInputs, truth, truth_rms: float, truth_frac
                 truth_aligned) -> dict:
     """The report description without its figures: status, notes, the parameter table."""
     obs_rms = image_rms_px(inp.obs, inp.seg_obs)
-    notes = [n for n in [rms_mismatch_note(scan["rms_px"], obs_rms)] if n]
+    # the verdict's reasons first (reconstruct.scan.verdict: refusals, then frames without an angle)
+    notes = list((scan.get("verdict") or {}).get("reasons", []))
+    notes += [n for n in [rms_mismatch_note(scan["rms_px"], obs_rms)] if n]
     if truth is not None and "points" in truth and truth_aligned is None:
         notes.append("Fewer than three reconstructed tracks have a true point; truth not drawn."
                      if np.isnan(truth_rms) else
