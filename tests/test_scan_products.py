@@ -19,7 +19,7 @@ def seq(tmp_path_factory):
     """A full turn of the textured sphere, 36 frames of 10 deg at 320x240 (supersample 2: ~4 s)."""
     out = tmp_path_factory.mktemp("seq") / "sphere"
     assert sim_main(["object", "--preset", "textured-sphere", "--frames", "36", "--step", "10",
-                     "--image-size", "320", "240", "--f", "1000", "--supersample", "2",
+                     "--image-size", "320x240", "--f", "1000", "--supersample", "2",
                      "--out", str(out), "--quiet"]) == 0
     return out
 
