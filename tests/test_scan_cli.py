@@ -297,3 +297,18 @@ def test_quan_kanade_without_segments_and_no_input_are_bad_input(sphere, tmp_pat
     assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and "--segments" in err
     code, err = run(["--out", tmp_path / "s"], capsys)
     assert code == EXIT_BAD_INPUT and len(err.splitlines()) == 1 and "INPUT" in err
+
+
+def test_a_singular_solve_is_not_usable_not_bad_input(tmp_path, capsys):
+    """numpy's LinAlgError is a ValueError subclass; a singular system met while solving (here 20
+    still background tracks kept in with --keep-background on 60 sphere blobs, 18 frames of 10 deg:
+    the bg engineer's case) means the data do not determine the result: exit 3, one line, not the
+    exit 2 of bad input it used to give."""
+    seq = tmp_path / "seq"
+    assert sim_main(["object", "--preset", "textured-sphere", "--frames", "18", "--step", "10",
+                     "--points", "60", "--background", "20", "--noise", "0.3", "--seed", "1",
+                     "--tracks-only", "--out", str(seq), "--quiet"]) == 0
+    code, err = run([seq / "tracks.csv", "--out", tmp_path / "o", "--calibration",
+                     seq / "truth.json", "--sigma", "0.3", "--keep-background", "--quiet"], capsys)
+    assert code == EXIT_NOT_USABLE, err
+    assert err.count("\n") == 1 and "singular system" in err and "Traceback" not in err

@@ -15,6 +15,8 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
+from numpy.linalg import LinAlgError
+
 #: documented exit codes of ``calibrate-camera`` and ``turntable-scan``
 EXIT_OK, EXIT_WRITE, EXIT_BAD_INPUT, EXIT_NOT_USABLE = 0, 1, 2, 3
 
@@ -151,9 +153,10 @@ class OneLineParser(argparse.ArgumentParser):
 def guarded_main(prog: str, build_parser, run, argv=None) -> int:
     """Parse ``argv`` with ``build_parser()`` and call ``run(args)``, returning an exit code.
 
-    ``ValueError`` (bad input) gives ``EXIT_BAD_INPUT``, ``OSError`` and unexpected exceptions
-    ``EXIT_WRITE``, Ctrl-C 130; each prints one line ``prog: ...`` on stderr. Usage errors keep
-    argparse's status 2, ``--help`` 0.
+    ``ValueError`` (bad input) gives ``EXIT_BAD_INPUT``; numpy's ``LinAlgError`` (a singular system
+    met while solving: the data do not determine the result) gives ``EXIT_NOT_USABLE``, although it
+    is a ``ValueError`` subclass; ``OSError`` and unexpected exceptions ``EXIT_WRITE``, Ctrl-C 130;
+    each prints one line ``prog: ...`` on stderr. Usage errors keep argparse's status 2, ``--help`` 0.
     """
     try:
         args = build_parser().parse_args(argv)
@@ -161,6 +164,10 @@ def guarded_main(prog: str, build_parser, run, argv=None) -> int:
         return int(e.code or 0)
     try:
         return run(args)
+    except LinAlgError as e:
+        print(f"{prog}: error: the solve met a singular system ({e}): the data do not determine "
+              "the result, it is not usable", file=sys.stderr)
+        return EXIT_NOT_USABLE
     except ValueError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
