@@ -101,3 +101,20 @@ def test_temporal_range():
     a, b = np.full((2, 2), 10, np.uint8), np.full((2, 2), 10, np.uint8)
     b[0, 0] = 200
     assert temporal_range([a, b, a]).tolist() == [[190, 0], [0, 0]]
+
+
+def test_colours_are_sampled_at_more_pixels_than_cv2_remap_takes_in_one_map():
+    """cv2.remap refuses a map of SHRT_MAX (32767) rows or more; the demo's hull has more vertices.
+    Bilinear samples of a linear ramp are exact before remap rounds them to the uint8 image's levels
+    (so within 0.5, plus float32 coordinates); a sample put at another pixel would be far off."""
+    from reconstruct.features.colour import sample_rgb
+
+    h, w = 64, 256
+    image = np.zeros((h, w, 3), np.uint8)
+    image[..., 0] = np.arange(w, dtype=np.uint8)[None, :]
+    image[..., 1] = (4 * np.arange(h)).astype(np.uint8)[:, None]
+    rng = np.random.default_rng(0)
+    uv = np.column_stack([rng.uniform(0, w - 1, 40000), rng.uniform(0, h - 1, 40000)])
+    rgb = sample_rgb(image, uv)
+    assert rgb.shape == (40000, 3)
+    assert np.abs(rgb[:, 0] - uv[:, 0]).max() <= 0.51 and np.abs(rgb[:, 1] - 4 * uv[:, 1]).max() <= 0.51

@@ -37,15 +37,26 @@ def read_colour_image(path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+#: columns of the sampling map handed to cv2.remap (which needs fewer than SHRT_MAX of each)
+_REMAP_COLS = 4096
+
+
 def sample_rgb(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear samples ``(n, 3)`` float of an ``(H, W, 3)`` image at pixels ``uv (n, 2)``
     (column, row; the border pixel is repeated outside the image)."""
-    uv = np.asarray(uv, np.float32).reshape(-1, 1, 2)
-    if uv.shape[0] == 0:
+    uv = np.asarray(uv, np.float32).reshape(-1, 2)
+    image = np.ascontiguousarray(image)
+    # cv2.remap takes maps of fewer than SHRT_MAX rows and columns: a mesh's vertices (the demo's
+    # hull has > 32767) are sampled as rows of a (rows, _REMAP_COLS) map, padded with the last pixel
+    n = uv.shape[0]
+    if n == 0:
         return np.zeros((0, 3))
-    out = cv2.remap(np.ascontiguousarray(image), uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
+    rows = -(-n // _REMAP_COLS)
+    grid = np.concatenate([uv, np.repeat(uv[-1:], rows * _REMAP_COLS - n, axis=0)])
+    grid = grid.reshape(rows, _REMAP_COLS, 2)
+    out = cv2.remap(image, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(-1, 3).astype(float)
+    return out.reshape(-1, 3)[:n].astype(float)
 
 
 def median_per_point(point: np.ndarray, samples: np.ndarray, n_points: int) -> np.ndarray:
