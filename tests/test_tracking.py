@@ -1,5 +1,8 @@
 """Monotonicity-operator and KLT trackers on synthetic blob sequences with known motion."""
 
+import io
+import sys
+
 import numpy as np
 import pytest
 
@@ -332,12 +335,22 @@ def test_bad_options_raise_value_error(make, message):
         make()
 
 
-def test_progress_bar_goes_to_stderr(capsys):
+class _Terminal(io.StringIO):
+    """A stderr that says it is a terminal (tqdm's disable=None draws only on one)."""
+
+    def isatty(self):
+        return True
+
+
+def test_progress_bar_goes_to_stderr_on_a_terminal_only(capsys, monkeypatch):
     images, _ = blob_sequence(n_frames=3)
-    track_monotonicity(images, progress=True)
-    assert "monotonicity" in capsys.readouterr().err
+    track_monotonicity(images, progress=True)          # capsys' stderr is no terminal: no bar
     track_klt(images, progress=False)
     assert capsys.readouterr().err == ""
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    track_monotonicity(images, progress=True)
+    assert "monotonicity" in terminal.getvalue()
 
 
 def test_score_of_a_known_corruption_of_the_truth_is_that_corruption():
