@@ -1,6 +1,6 @@
-"""reconstruct.images, the one image reader of calibrate-camera and turntable-scan: the files it can
-read correctly are read correctly (16-bit, palette, CMYK), the ones it cannot are refused naming
-them (the command rows are in test_bad_input.py)."""
+"""reconstruct.features.images, the one image reader of calibrate-camera and turntable-scan: the
+files it can read correctly are read correctly (16-bit, palette, CMYK), the ones it cannot are
+refused naming them (the command rows are in test_bad_input.py)."""
 
 from __future__ import annotations
 
