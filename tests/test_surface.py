@@ -118,3 +118,23 @@ def test_colours_are_sampled_at_more_pixels_than_cv2_remap_takes_in_one_map():
     rgb = sample_rgb(image, uv)
     assert rgb.shape == (40000, 3)
     assert np.abs(rgb[:, 0] - uv[:, 0]).max() <= 0.51 and np.abs(rgb[:, 1] - 4 * uv[:, 1]).max() <= 0.51
+
+
+def test_points_outside_the_hull_are_counted_and_warned_of(ring):
+    """Points on the ball lie inside every exact silhouette (none outside, no warning); with every
+    silhouette eroded by 5 px (too tight, as a failed segmentation) most lie outside and the
+    surface carries a warning."""
+    import cv2
+
+    from reconstruct.scan.outputs import OUTSIDE_PX, points_outside
+
+    cams, masks = ring
+    points = np.random.default_rng(1).normal(size=(60, 3))
+    points = RADIUS * points / np.linalg.norm(points, axis=1, keepdims=True)
+    exact = points_outside(points, masks, cams)
+    assert exact == {"points_outside": 0, "points_checked": 60}
+    kernel = np.ones((11, 11), np.uint8)           # 5 px each way, more than OUTSIDE_PX = 2
+    assert 5 > OUTSIDE_PX
+    tight = [cv2.erode(m.astype(np.uint8), kernel).astype(bool) for m in masks]
+    eroded = points_outside(points, tight, cams)
+    assert eroded["points_outside"] > 30 and "carved too far" in eroded["warning"]

@@ -25,8 +25,8 @@ import trimesh
 from reconstruct.features.colour import read_colour_image, result_colours
 from reconstruct.features.images import list_images, read_images
 from reconstruct.output.export import export_files
-from reconstruct.scan.surface import (ViewCameras, result_seeds, segment_object, temporal_range,
-                                      vertex_colours, visual_hull)
+from reconstruct.scan.surface import (ViewCameras, hull_field, result_seeds, segment_object,
+                                      temporal_range, vertex_colours, visual_hull)
 
 #: folders inside the output folder: image copies (``copy_images``) and silhouettes.
 IMAGES_FOLDER, MASKS_FOLDER = "images", "masks"
@@ -102,8 +102,31 @@ def surface_products(result, images, masks, given: bool):
     except ValueError as e:
         return {}, {"method": None, "message": str(e)}, None
     mesh = surface.mesh(vertex_colours(surface, used, cameras, masks))
-    summary = dict(surface.summary(mesh.is_watertight), silhouettes="given" if given else "segmented")
+    summary = dict(surface.summary(mesh.is_watertight), silhouettes="given" if given else "segmented",
+                   **points_outside(result.points_xyz, masks, cameras))
     return {"mesh.ply": mesh.export(file_type="ply")}, summary, mesh
+
+
+#: a reconstructed point this far outside some view's silhouette (pixels) is outside the hull
+OUTSIDE_PX = 2.0
+#: the fraction of points outside the hull above which the surface carries a warning
+OUTSIDE_FRACTION_WARN = 0.05
+
+
+def points_outside(points_xyz, masks, cameras) -> dict:
+    """How many reconstructed points the visual hull leaves out. A visual hull contains the
+    object, so every point of it lies inside every silhouette; a point more than ``OUTSIDE_PX``
+    (tracker noise is a fraction of a pixel) outside one means a silhouette is too tight or a
+    camera is off. ``{"points_outside": n, "points_checked": m}`` and a ``warning`` when more
+    than ``OUTSIDE_FRACTION_WARN`` of them are outside."""
+    phi = hull_field(np.asarray(points_xyz, float), masks, cameras, clamp_px=np.inf)
+    n_out, n = int(np.sum(phi < -OUTSIDE_PX)), int(len(phi))
+    out = {"points_outside": n_out, "points_checked": n}
+    if n and n_out > OUTSIDE_FRACTION_WARN * n:
+        out["warning"] = (f"{n_out} of {n} reconstructed points lie more than {OUTSIDE_PX:g} px "
+                          "outside a silhouette: the surface is carved too far (a silhouette too "
+                          "tight or a camera off); check masks/")
+    return out
 
 
 def scan_files(result, out_dir, image_paths=None, copy_images: bool = False, masks=None,
